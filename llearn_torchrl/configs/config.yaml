@@ -1,0 +1,14 @@
+# L-Learning entry point: python -m llearn_torchrl.train +env=arm2dof [overrides]
+defaults:
+  - algo: llearn
+  - logger: csv
+  - _self_
+
+seed: 0              # torch / env seed; the same seed on the same machine reproduces eval.json
+progress: true       # progress bar on stderr
+plot: true           # write tracking.png (Fig. 3 / Fig. 4 style)
+threads: 2           # torch intra-op threads
+
+hydra:
+  job:
+    chdir: false

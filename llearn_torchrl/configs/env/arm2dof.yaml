@@ -1,0 +1,22 @@
+# @package _global_
+# The paper's 2-DOF arm (Table 2): plant constants live in llearn_torchrl/envs/rigid_body.py:TwoLinkArm.
+env:
+  name: arm2dof
+  trajectory: sine     # sine | quintic
+  num_envs: 8          # arms simulated side by side during collection (one batched env)
+  kwargs:              # forwarded to Arm2DOFEnv
+    torque_limit: 30.0 # N m per joint
+    payload: 0.0       # kg at the tip of link 2 (robustness studies)
+
+collector:
+  total_frames: 10000      # sample budget: control steps collected from the system
+  frames_per_batch: 1000   # control steps per Algorithm-1 iteration (K = total_frames / frames_per_batch)
+
+controller:            # eq. (19); stable at 48 Hz with these gains (larger H is not)
+  Lambda: 20.0
+  H: 5.0
+  A: null              # integral compensation gain A of eq. (17); null = off
+  alpha: [5.0, 0.1, 1.0]  # leakage alpha(t) = a_end + (a_0 - a_end) exp(-t / tau): [a_0, a_end, tau]
+
+noise:
+  sigma_init: 5.0      # I_0 of Algorithm 1, N m (scalar or one per joint)

@@ -1,0 +1,2 @@
+# CSV files under the run directory (no service needed).
+type: csv

@@ -1,0 +1,2 @@
+# No logger.
+type: none

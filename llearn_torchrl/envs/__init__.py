@@ -1,0 +1,10 @@
+"""Systems and reference trajectories."""
+from llearn_torchrl.envs.arm2dof import ARM_TRAJECTORIES, Arm2DOFEnv, arm_trajectory
+from llearn_torchrl.envs.rigid_body import LagrangianSystem, RigidBodyTrackingEnv, TwoLinkArm
+from llearn_torchrl.envs.tracking import TrackingEnvBase
+from llearn_torchrl.envs.trajectories import QuinticTrajectory, SineTrajectory, StepTrajectory, Trajectory
+
+__all__ = [
+    "ARM_TRAJECTORIES", "Arm2DOFEnv", "arm_trajectory", "LagrangianSystem", "RigidBodyTrackingEnv", "TwoLinkArm",
+    "TrackingEnvBase", "QuinticTrajectory", "SineTrajectory", "StepTrajectory", "Trajectory",
+]

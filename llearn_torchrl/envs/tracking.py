@@ -1,0 +1,195 @@
+"""Batched trajectory-tracking environments for fully actuated systems in generalised coordinates.
+
+Every system in this package (the 2-DOF arm, the Crazyflie's attitude, a user's own system) is exposed as the same
+TorchRL environment contract, so one collector, one loss and one controller work on all of them:
+
+* observations ``q``, ``qdot`` (the generalised coordinates and velocities), the reference ``q_ref``, ``qdot_ref``,
+  ``qddot_ref`` at the current time, ``time`` (seconds since the episode started) and ``observation``, a flat vector
+  for black-box RL baselines (kinematics, tracking errors, normalised time);
+* action ``action``: the generalised force ``u`` of eq. (4), bounded by the actuator limits;
+* ``reward``: a weighted sum of exponentials of negative squared tracking errors (used by the RL baselines only);
+* ``terminated`` when the simulation diverges (non-finite or runaway state), ``truncated`` at the end of the
+  reference.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from llearn_torchrl.envs.trajectories import Trajectory
+
+
+class TrackingEnvBase(EnvBase):
+    """Common specs, references, reward and bookkeeping of a batched tracking environment.
+
+    Subclasses implement :meth:`_initial_state` and :meth:`_simulate` on plain batched tensors; this class turns
+    them into a TorchRL ``EnvBase`` with partial resets. The state lives in the environment (like a physics engine),
+    not in the tensordict.
+
+    Args:
+        trajectory: the reference to track; its ``duration`` sets the episode length.
+        action_low, action_high: generalised-force limits, one per coordinate (or a scalar).
+        control_dt: seconds per control step (the action is held over it).
+        batch_size: number of independent systems simulated side by side.
+        reward_scales: ``(position, velocity)`` error scales of the reward's exponentials.
+        reward_weights: ``(position, velocity)`` weights of the reward's exponentials.
+        max_velocity: a state with ``|qdot|`` above this (or non-finite) counts as diverged and ends the episode.
+        observation_noise: ``(q, qdot)`` standard deviations of Gaussian sensor noise added to the observations.
+    """
+
+    batch_locked = True
+
+    def __init__(
+        self,
+        trajectory: Trajectory,
+        action_low: float | Sequence[float],
+        action_high: float | Sequence[float],
+        *,
+        control_dt: float,
+        batch_size: int | Sequence[int] = (),
+        reward_scales: tuple[float, float] = (0.1, 1.0),
+        reward_weights: tuple[float, float] = (1.0, 0.2),
+        max_velocity: float = 100.0,
+        observation_noise: tuple[float, float] = (0.0, 0.0),
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str | None = None,
+    ) -> None:
+        batch_size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
+        super().__init__(batch_size=batch_size, device=device)
+        if control_dt <= 0:
+            raise ValueError(f"control_dt: expected a positive number of seconds, got {control_dt}.")
+        self.trajectory = trajectory
+        self.n_dof = trajectory.n_dof
+        self.control_dt = float(control_dt)
+        self.horizon = int(round(trajectory.duration / control_dt))
+        self.dtype = dtype
+        self.reward_scales = tuple(float(s) for s in reward_scales)
+        self.reward_weights = tuple(float(w) for w in reward_weights)
+        self.max_velocity = float(max_velocity)
+        self.observation_noise = tuple(float(s) for s in observation_noise)
+        self._rng = torch.Generator().manual_seed(0)
+        low = torch.as_tensor(action_low, dtype=dtype).expand(self.n_dof).clone()
+        high = torch.as_tensor(action_high, dtype=dtype).expand(self.n_dof).clone()
+        if (high <= low).any():
+            raise ValueError(f"action limits: expected low < high, got low={low.tolist()}, high={high.tolist()}.")
+        self._make_specs(low, high)
+        shape = (*self.batch_size, self.n_dof)
+        self._q = torch.zeros(shape, dtype=dtype)
+        self._qdot = torch.zeros(shape, dtype=dtype)
+        self._steps = torch.zeros((*self.batch_size, 1), dtype=torch.long)
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self, low: torch.Tensor, high: torch.Tensor) -> None:
+        b, n = self.batch_size, self.n_dof
+        vec = lambda k: Unbounded(shape=(*b, k), dtype=self.dtype, device=self.device)  # noqa: E731
+        self.observation_spec = Composite(
+            q=vec(n), qdot=vec(n), q_ref=vec(n), qdot_ref=vec(n), qddot_ref=vec(n), time=vec(1),
+            observation=vec(4 * n + 1), u_applied=vec(n),
+            **{k: vec(d) for k, d in self._extra_observations().items()}, shape=b, device=self.device,
+        )
+        self.action_spec = Bounded(
+            low=low.expand(*b, n).clone(), high=high.expand(*b, n).clone(), shape=(*b, n), dtype=self.dtype,
+            device=self.device,
+        )
+        self.reward_spec = Unbounded(shape=(*b, 1), dtype=self.dtype, device=self.device)
+        flag = lambda: Categorical(2, shape=(*b, 1), dtype=torch.bool, device=self.device)  # noqa: E731
+        self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=b, device=self.device)
+
+    @property
+    def action_low(self) -> torch.Tensor:
+        return self.action_spec.space.low[(0,) * len(self.batch_size)]
+
+    @property
+    def action_high(self) -> torch.Tensor:
+        return self.action_spec.space.high[(0,) * len(self.batch_size)]
+
+    # ------------------------------------------------------- subclass hooks
+    def _extra_observations(self) -> dict[str, int]:
+        """Names and sizes of extra per-step entries a subclass's :meth:`_simulate` returns (zeros at reset)."""
+        return {}
+
+    def _initial_state(self, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(q, qdot)`` for the ``mask.sum()`` systems being reset. Default: at rest at ``q_ref(0)``."""
+        n = int(mask.sum())
+        q0, _, _ = self.trajectory(torch.zeros(n, 1, dtype=self.dtype))
+        return torch.zeros_like(q0), torch.zeros_like(q0)
+
+    def _simulate(self, u: torch.Tensor) -> None:
+        """Advance ``self._q``, ``self._qdot`` by one control step under the held generalised force ``u``."""
+        raise NotImplementedError
+
+    # ----------------------------------------------------------- env logic
+    def _observe(self, extra: dict | None = None) -> TensorDict:
+        time = self._steps.to(self.dtype) * self.control_dt
+        q_ref, qdot_ref, qddot_ref = self.trajectory(time)
+        # Copies: the state is updated in place at reset, which must not rewrite data already handed out.
+        q, qdot = self._q.clone(), self._qdot.clone()
+        sq, sqd = self.observation_noise
+        if sq > 0 or sqd > 0:
+            q = q + sq * torch.randn(q.shape, generator=self._rng, dtype=q.dtype)
+            qdot = qdot + sqd * torch.randn(qdot.shape, generator=self._rng, dtype=q.dtype)
+        obs = torch.cat([q, qdot, q_ref - q, qdot_ref - qdot, time / self.trajectory.duration], -1)
+        out = {
+            "q": q, "qdot": qdot, "q_ref": q_ref, "qdot_ref": qdot_ref, "qddot_ref": qddot_ref, "time": time,
+            "observation": obs,
+        }
+        if extra:
+            out.update(extra)
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+    def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        if mask is None:
+            mask = torch.ones((*self.batch_size, 1), dtype=torch.bool)
+        mask = mask.reshape(*self.batch_size, -1).any(-1)
+        if mask.any():
+            q0, qdot0 = self._initial_state(mask)
+            self._q[mask] = q0.to(self.dtype)
+            self._qdot[mask] = qdot0.to(self.dtype)
+            self._steps[mask] = 0
+            self._on_reset(mask)
+        zeros = lambda d: torch.zeros((*self.batch_size, d), dtype=self.dtype)  # noqa: E731
+        out = self._observe({"u_applied": zeros(self.n_dof), **{k: zeros(d) for k, d in self._extra_observations().items()}})
+        false = torch.zeros((*self.batch_size, 1), dtype=torch.bool)
+        out.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
+        return out
+
+    def _on_reset(self, mask: torch.Tensor) -> None:
+        """Hook for subclasses whose simulator keeps state of its own (e.g. a physics engine)."""
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        u = tensordict.get("action")
+        if u.shape[-1] != self.n_dof:
+            raise ValueError(f"action: expected {self.n_dof} generalised forces per system, got shape {tuple(u.shape)}.")
+        u = torch.nan_to_num(u.to(self.dtype), nan=0.0)
+        u = torch.maximum(torch.minimum(u, self.action_high), self.action_low)
+        extra = self._simulate(u) or {}
+        self._steps += 1
+        diverged = ~(torch.isfinite(self._q).all(-1) & torch.isfinite(self._qdot).all(-1))
+        diverged |= (self._qdot.abs() > self.max_velocity).any(-1)
+        if diverged.any():
+            # Keep the data finite for whoever stores it; the episode ends and the collector resets it.
+            self._q.copy_(torch.nan_to_num(self._q, nan=0.0, posinf=0.0, neginf=0.0))
+            self._qdot.copy_(torch.nan_to_num(self._qdot, nan=0.0, posinf=0.0, neginf=0.0).clamp(
+                -self.max_velocity, self.max_velocity))
+        out = self._observe({"u_applied": u, **extra})
+        terminated = diverged.unsqueeze(-1)
+        truncated = self._steps >= self.horizon
+        out.update({
+            "reward": self._reward(out),
+            "terminated": terminated, "truncated": truncated, "done": terminated | truncated,
+        })
+        return out
+
+    def _reward(self, td: TensorDictBase) -> torch.Tensor:
+        (sp, sv), (wp, wv) = self.reward_scales, self.reward_weights
+        ep = (td["q_ref"] - td["q"]).pow(2).sum(-1, keepdim=True)
+        ev = (td["qdot_ref"] - td["qdot"]).pow(2).sum(-1, keepdim=True)
+        return wp * torch.exp(-ep / sp**2) + wv * torch.exp(-ev / sv**2)
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng.manual_seed(0 if seed is None else int(seed))

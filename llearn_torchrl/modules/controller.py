@@ -1,0 +1,179 @@
+r"""The Lyapunov tracking controller of Section III-C (Proposition 2), as a TorchRL policy module.
+
+With the tracking error :math:`\tilde q = q_d - q`, eq. (16) defines the reference velocity and the sliding variable
+
+.. math::
+
+    \dot q_r = \dot q_d + \Lambda \tilde q, \qquad s = \dot q_r - \dot q ,
+
+and the control law is eq. (19),
+
+.. math::
+
+    u = \hat D(q) \ddot q_r + \hat C(q, \dot q) \dot q_r + \hat G(q) + \hat d + H s ,
+
+where :math:`\hat d` compensates the model error with the leaky integral law of eqs. (17) and (20),
+:math:`\dot{\hat d} = -\alpha(t) \hat d + A^{-1} s`, :math:`\alpha(t)` decreasing. Along the closed loop the
+Lyapunov function of eq. (18), :math:`V = \tfrac12 s^\top \hat D s + \tfrac12 z^\top A z`, then satisfies
+:math:`\dot V = -s^\top H s - \alpha z^\top A z \le 0`.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.data import Composite, Unbounded
+from torchrl.envs import Compose, EnvBase, InitTracker, TensorDictPrimer, TransformedEnv
+
+from llearn_torchrl.envs.rigid_body import LagrangianSystem
+
+_STATE_KEYS = ("q", "qdot", "q_ref", "qdot_ref", "qddot_ref")
+
+
+def _gain_matrix(value, n: int, name: str) -> torch.Tensor:
+    """A scalar, a diagonal (n values) or a full n x n gain, checked symmetric positive definite."""
+    g = torch.as_tensor(value, dtype=torch.float64)
+    if g.ndim == 0 or g.numel() == 1:
+        g = g.reshape(()) * torch.eye(n, dtype=torch.float64)
+    elif g.ndim == 1:
+        if g.numel() != n:
+            raise ValueError(f"gain {name}: expected a scalar, {n} diagonal values or an {n}x{n} matrix, got {g.numel()} values.")
+        g = torch.diag(g)
+    if g.shape != (n, n):
+        raise ValueError(f"gain {name}: expected an {n}x{n} matrix, got shape {tuple(g.shape)}.")
+    if not torch.isfinite(g).all() or not torch.allclose(g, g.T) or torch.linalg.eigvalsh(g).min() <= 0:
+        raise ValueError(f"gain {name}: must be symmetric positive definite (the paper requires {name} > 0), got {g.tolist()}.")
+    return g.to(torch.float32)
+
+
+class LyapunovController(TensorDictModuleBase):
+    r"""Computed-torque tracking with sliding variable and integral compensation, eq. (19).
+
+    Reads ``q``, ``qdot``, ``q_ref``, ``qdot_ref``, ``qddot_ref`` (and ``time``, ``d_hat``, ``is_init`` when the
+    integral term is on); writes ``action`` and ``("next", "d_hat")``. The integral state :math:`\hat d` is carried in
+    the tensordict like a recurrent state: wrap the environment with :meth:`wrap_env` (an ``InitTracker`` plus the
+    primer of :meth:`make_tensordict_primer`), and it resets at every episode start, inside collectors and batched
+    environments alike.
+
+    Args:
+        model: any :class:`~llearn_torchrl.envs.LagrangianSystem` — the learned :class:`~llearn_torchrl.models.DeLaN`,
+            or the true plant for the oracle.
+        Lambda: :math:`\Lambda \succ 0` of eq. (16) (scalar, diagonal or matrix).
+        H: :math:`H \succ 0` of eq. (19).
+        A: :math:`A \succ 0` of eq. (17); ``None`` switches the integral compensation off.
+        alpha: ``(alpha_0, alpha_end, tau)``: the leakage :math:`\alpha(t) = \alpha_{end} + (\alpha_0 - \alpha_{end})
+            e^{-t/\tau}` of eq. (20), positive and monotonically decreasing in the episode time ``t``.
+        control_dt: the control period, used to integrate :math:`\hat d`.
+        action_low, action_high: actuator limits; the output is clipped to them.
+
+    Examples:
+        >>> import torch
+        >>> from llearn_torchrl.envs import Arm2DOFEnv, TwoLinkArm
+        >>> env = Arm2DOFEnv("quintic")
+        >>> controller = LyapunovController(TwoLinkArm(), Lambda=20.0, H=5.0, action_low=-30.0, action_high=30.0)
+        >>> rollout = env.rollout(480, controller)
+        >>> (rollout["next", "q"][-1] - rollout["next", "q_ref"][-1]).abs().max() < 1e-3
+        tensor(True)
+    """
+
+    def __init__(
+        self,
+        model: LagrangianSystem,
+        Lambda: float | Sequence = 20.0,
+        H: float | Sequence = 5.0,
+        A: float | Sequence | None = None,
+        *,
+        alpha: tuple[float, float, float] = (5.0, 0.1, 1.0),
+        control_dt: float = 1 / 48,
+        action_low: float | Sequence[float] = -math.inf,
+        action_high: float | Sequence[float] = math.inf,
+    ) -> None:
+        super().__init__()
+        n = model.n_dof
+        self.model, self.n_dof, self.control_dt = model, n, float(control_dt)
+        self.register_buffer("Lambda", _gain_matrix(Lambda, n, "Lambda"))
+        self.register_buffer("H", _gain_matrix(H, n, "H"))
+        self.use_integral = A is not None
+        self.register_buffer("A_inv", torch.linalg.inv(_gain_matrix(A, n, "A")) if A is not None else torch.zeros(n, n))
+        alpha0, alpha_end, tau = (float(a) for a in alpha)
+        if not (alpha0 >= alpha_end > 0 and tau > 0):
+            raise ValueError(f"alpha: expected alpha_0 >= alpha_end > 0 and tau > 0, got {alpha}.")
+        self.alpha = (alpha0, alpha_end, tau)
+        self.register_buffer("action_low", torch.as_tensor(action_low, dtype=torch.float32).expand(n).clone())
+        self.register_buffer("action_high", torch.as_tensor(action_high, dtype=torch.float32).expand(n).clone())
+        self.in_keys = [*_STATE_KEYS, *(["time", "d_hat", "is_init"] if self.use_integral else [])]
+        self.out_keys = ["action", ("next", "d_hat")] if self.use_integral else ["action"]
+
+    # ----------------------------------------------------------- the law
+    def control(self, q, qdot, q_ref, qdot_ref, qddot_ref, d_hat=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Eq. (19) on plain tensors: returns the clipped generalised force ``u`` and the sliding variable ``s``."""
+        lam = self.Lambda.to(q.dtype)
+        qdot_r = qdot_ref + (q_ref - q) @ lam.T
+        s = qdot_r - qdot
+        qddot_r = qddot_ref + (qdot_ref - qdot) @ lam.T
+        D, C, G = self.model.terms(q, qdot)
+        u = (D @ qddot_r.unsqueeze(-1) + C @ qdot_r.unsqueeze(-1)).squeeze(-1) + G + s @ self.H.to(q.dtype).T
+        if d_hat is not None:
+            u = u + d_hat
+        if not torch.isfinite(u).all():
+            raise FloatingPointError(
+                "LyapunovController: the model produced a non-finite force from finite inputs; the learned model "
+                "has diverged (check the training loss)."
+            )
+        return torch.maximum(torch.minimum(u, self.action_high.to(u.dtype)), self.action_low.to(u.dtype)), s
+
+    def leakage(self, time: torch.Tensor) -> torch.Tensor:
+        r""":math:`\alpha(t)` of eq. (20)."""
+        a0, a_end, tau = self.alpha
+        return a_end + (a0 - a_end) * torch.exp(-time / tau)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        inputs = [self._read(tensordict, key) for key in _STATE_KEYS]
+        if not self.use_integral:
+            u, _ = self.control(*inputs)
+            tensordict.set("action", u)
+            return tensordict
+        if "d_hat" not in tensordict.keys():
+            raise KeyError(
+                "LyapunovController: the integral term is on (A is set) but the tensordict has no 'd_hat'. Wrap the "
+                "environment with controller.wrap_env(env) so the state is primed and carried between steps."
+            )
+        d_hat = tensordict.get("d_hat")
+        is_init = tensordict.get("is_init", None)
+        if is_init is not None:
+            d_hat = torch.where(is_init, torch.zeros_like(d_hat), d_hat)
+        u, s = self.control(*inputs, d_hat=d_hat)
+        time = tensordict.get("time")
+        d_hat_next = d_hat + self.control_dt * (-self.leakage(time) * d_hat + s @ self.A_inv.to(s.dtype).T)
+        tensordict.set("action", u)
+        tensordict.set(("next", "d_hat"), d_hat_next)
+        return tensordict
+
+    def _read(self, tensordict: TensorDictBase, key: str) -> torch.Tensor:
+        value = tensordict.get(key, None)
+        if value is None:
+            raise KeyError(f"LyapunovController: missing input {key!r}; expected keys {list(_STATE_KEYS)}.")
+        if not value.dtype.is_floating_point:
+            raise TypeError(f"LyapunovController: {key!r} must be a floating-point tensor, got {value.dtype}.")
+        if value.shape[-1] != self.n_dof:
+            raise ValueError(
+                f"LyapunovController: {key!r} must have {self.n_dof} coordinates in its last dimension, got shape "
+                f"{tuple(value.shape)}."
+            )
+        if not torch.isfinite(value).all():
+            raise ValueError(f"LyapunovController: {key!r} contains NaN or Inf; refusing to compute a force from it.")
+        return value
+
+    # --------------------------------------------------- recurrent state
+    def make_tensordict_primer(self) -> TensorDictPrimer:
+        """Primer that registers ``d_hat`` (zeros at reset) in the environment's specs."""
+        return TensorDictPrimer(Composite(d_hat=Unbounded(shape=(self.n_dof,))), reset_key="_reset", expand_specs=True)
+
+    def wrap_env(self, env: EnvBase) -> TransformedEnv:
+        """``env`` with an ``InitTracker`` and the ``d_hat`` primer (a no-op wrap when the integral is off)."""
+        if not self.use_integral:
+            return env if isinstance(env, TransformedEnv) else TransformedEnv(env)
+        return TransformedEnv(env, Compose(InitTracker(), self.make_tensordict_primer()))

@@ -1,0 +1,47 @@
+"""Tracking plots in the style of the paper's Figs. 3 and 4."""
+from __future__ import annotations
+
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+from tensordict import TensorDictBase  # noqa: E402
+
+
+def plot_tracking(rollouts: dict[str, TensorDictBase], path: str | os.PathLike, *, names=None, title: str = "") -> None:
+    """Each coordinate against its reference (one panel per coordinate) and the error ``e`` over time.
+
+    Args:
+        rollouts: label -> tracking rollout (``("next", "q")``, ``("next", "q_ref")``, ``("next", "time")``);
+            several labels overlay several methods on the same reference.
+        path: output image file.
+        names: coordinate names for the panel titles.
+    """
+    first = next(iter(rollouts.values()))
+    n = first["next", "q"].shape[-1]
+    names = names or [f"q{i + 1}" for i in range(n)]
+    fig, axes = plt.subplots(n + 1, 1, figsize=(7, 2.0 * (n + 1)), sharex=True)
+    t = first["next", "time"].squeeze(-1).numpy()
+    ref = first["next", "q_ref"].numpy()
+    for i in range(n):
+        axes[i].plot(t, ref[:, i], "k--", lw=1.5, label="Target")
+    for label, ro in rollouts.items():
+        tt = ro["next", "time"].squeeze(-1).numpy()
+        q = ro["next", "q"].numpy()
+        for i in range(n):
+            axes[i].plot(tt, q[:, i], lw=1.0, label=label)
+        e = (ro["next", "q"] - ro["next", "q_ref"]).norm(dim=-1).numpy()
+        axes[n].plot(tt, e, lw=1.0, label=label)
+    for i in range(n):
+        axes[i].set_ylabel(f"{names[i]} [rad]")
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[n].set_ylabel("e [rad]")
+    axes[n].set_xlabel("t [s]")
+    axes[n].set_yscale("log")
+    if title:
+        axes[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,119 @@
+"""Hydra entry point: ``python -m llearn_torchrl.train +env=arm2dof [algo=llearn|oracle] [overrides]``.
+
+Reads top to bottom: seed, environments, model and controller, collector, loss, buffer, optimiser, Algorithm 1,
+then the deterministic evaluation and the run directory's outputs (``eval.json``, ``checkpoint.pt``,
+``tracking.png``). Below this file everything takes plain arguments.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from llearn_torchrl.checkpoint import controller_state, save_atomic
+from llearn_torchrl.envs.registry import ENVS, angular_coordinates, make_env, true_model
+from llearn_torchrl.evaluation import evaluate_tracking
+from llearn_torchrl.objectives.delan_loss import DeLaNLoss
+from llearn_torchrl.plotting import plot_tracking
+from llearn_torchrl.trainers.factories import (
+    make_collector,
+    make_controller,
+    make_logger,
+    make_model,
+    make_noise,
+    make_optimizer,
+    make_replay_buffer,
+)
+from llearn_torchrl.trainers.llearn import LLearningTrainer
+
+
+def _plain(node):
+    return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
+
+
+def run(cfg: DictConfig, out_dir: Path) -> dict:
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    env_name, trajectory = cfg.env.name, cfg.env.trajectory
+    env_kwargs = _plain(cfg.env.kwargs) or {}
+    controller_kwargs = _plain(cfg.controller)
+    eval_env = make_env(env_name, trajectory, batch_size=(), **env_kwargs)
+    eval_env.set_seed(cfg.seed)
+    logger = make_logger(cfg.logger.type, out_dir, f"{env_name}-{trajectory}-{cfg.algo.name}",
+                         **{k: v for k, v in _plain(cfg.logger).items() if k != "type"})
+    model_kwargs = None
+    if cfg.algo.name == "oracle":
+        controller = make_controller(true_model(env_name, **env_kwargs), eval_env, **controller_kwargs)
+        summary = {"samples": 0, "train_time_s": 0.0}
+    else:
+        algo = cfg.algo
+        model_kwargs = {**_plain(algo.model), "angular": list(angular_coordinates(env_name))}
+        model = make_model(eval_env.n_dof, **model_kwargs)
+        controller = make_controller(model, eval_env, **controller_kwargs)
+        train_env = controller.wrap_env(make_env(env_name, trajectory, batch_size=cfg.env.num_envs, **env_kwargs))
+        train_env.set_seed(cfg.seed)
+        frames, per_batch = cfg.collector.total_frames, cfg.collector.frames_per_batch
+        noise = make_noise(train_env, sigma_init=_plain(cfg.noise.sigma_init), total_frames=frames,
+                           frames_per_batch=per_batch)
+        collector = make_collector(train_env, controller, noise, frames_per_batch=per_batch, total_frames=frames)
+        loss = DeLaNLoss(model, control_dt=eval_env.control_dt, **_plain(algo.loss))
+        trainer = LLearningTrainer(
+            collector=collector, loss_module=loss, replay_buffer=make_replay_buffer(algo.buffer_size, algo.batch_size),
+            optimizer=make_optimizer(model, lr=algo.optim.lr, weight_decay=algo.optim.weight_decay),
+            controller=controller, eval_env=controller.wrap_env(eval_env), updates_per_iteration=algo.updates_per_iteration,
+            e_min=algo.e_min, grad_clip=algo.optim.grad_clip, logger=logger, progress=cfg.progress,
+        )
+        summary = trainer.train()
+    metrics, rollout = evaluate_tracking(controller.wrap_env(eval_env), controller)
+    result = {
+        "env": env_name, "trajectory": trajectory, "algo": cfg.algo.name, "seed": int(cfg.seed),
+        "samples": int(summary["samples"]), "rmse": metrics["rmse"], "itae": metrics["itae"],
+        "train_time_s": float(summary["train_time_s"]),
+        **{k: v for k, v in summary.items() if k.startswith("time_") or k in ("diverged_transitions", "iteration")},
+    }
+    (out_dir / "eval.json").write_text(json.dumps(result, indent=2))
+    save_atomic(controller_state(controller, env=env_name, trajectory=trajectory, algo=cfg.algo.name,
+                                 model_kwargs=model_kwargs, controller_kwargs=_controller_kwargs(controller),
+                                 extra={"eval": result, "config": OmegaConf.to_container(cfg, resolve=True)}),
+                out_dir / "checkpoint.pt")
+    if cfg.plot:
+        plot_tracking({cfg.algo.name: rollout}, out_dir / "tracking.png",
+                      title=f"{env_name} / {trajectory}: RMSE {metrics['rmse']:.4g}, ITAE {metrics['itae']:.4g}")
+    if logger is not None:
+        for k in ("rmse", "itae"):
+            logger.log_scalar(f"final/{k}", metrics[k], step=result["samples"])
+    return result
+
+
+def _controller_kwargs(controller) -> dict:
+    return {
+        "Lambda": controller.Lambda.tolist(), "H": controller.H.tolist(),
+        "A": torch.linalg.inv(controller.A_inv).tolist() if controller.use_integral else None,
+        "alpha": list(controller.alpha), "control_dt": controller.control_dt,
+        "action_low": controller.action_low.tolist(), "action_high": controller.action_high.tolist(),
+    }
+
+
+@hydra.main(config_path="configs", config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> dict:
+    if "env" not in cfg:
+        sys.exit(
+            "No environment selected. Choose one with +env=NAME, e.g. `python -m llearn_torchrl.train +env=arm2dof`. "
+            f"Available envs: {', '.join(sorted(ENVS))}."
+        )
+    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    try:
+        result = run(cfg, out_dir)
+    except (ValueError, FileNotFoundError) as err:
+        sys.exit(f"Invalid configuration: {err}")
+    print(json.dumps(result))
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,16 @@
+"""Algorithm 1 and the factories that assemble its components."""
+from llearn_torchrl.trainers.factories import (
+    make_collector,
+    make_controller,
+    make_logger,
+    make_model,
+    make_noise,
+    make_optimizer,
+    make_replay_buffer,
+)
+from llearn_torchrl.trainers.llearn import LLearningTrainer
+
+__all__ = [
+    "LLearningTrainer", "make_collector", "make_controller", "make_logger", "make_model", "make_noise",
+    "make_optimizer", "make_replay_buffer",
+]

@@ -1,0 +1,87 @@
+"""Factories that build L-Learning's components from plain arguments (used by ``train.py`` and by users)."""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers import RandomSampler
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType
+
+from llearn_torchrl.envs.rigid_body import LagrangianSystem
+from llearn_torchrl.models.delan import DeLaN
+from llearn_torchrl.modules.controller import LyapunovController
+from llearn_torchrl.modules.exploration import AnnealedGaussianNoise
+
+
+def make_controller(
+    model: LagrangianSystem, env: EnvBase, *, Lambda, H, A=None, alpha=(5.0, 0.1, 1.0)
+) -> LyapunovController:
+    """The eq. (19) controller on ``model``, clipped to ``env``'s actuator limits."""
+    base = getattr(env, "base_env", env)
+    return LyapunovController(
+        model, Lambda=Lambda, H=H, A=A, alpha=alpha, control_dt=base.control_dt,
+        action_low=base.action_low, action_high=base.action_high,
+    )
+
+
+def make_model(n_dof: int, *, hidden_sizes: Sequence[int] = (64, 64), activation: str = "softplus",
+               angular: bool | Sequence[bool] = True, epsilon: float = 1e-3) -> DeLaN:
+    return DeLaN(n_dof, hidden_sizes=hidden_sizes, activation=activation, angular=angular, epsilon=epsilon)
+
+
+def make_noise(env: EnvBase, *, sigma_init, total_frames: int, frames_per_batch: int) -> AnnealedGaussianNoise:
+    base = getattr(env, "base_env", env)
+    return AnnealedGaussianNoise(
+        sigma_init, total_frames=total_frames, frames_per_batch=frames_per_batch,
+        action_low=base.action_low, action_high=base.action_high,
+    )
+
+
+def make_collector(env: EnvBase, controller: LyapunovController, noise: AnnealedGaussianNoise, *,
+                   frames_per_batch: int, total_frames: int) -> Collector:
+    """A single-process collector running the controller plus noise on the (batched) ``env``."""
+    if total_frames < frames_per_batch:
+        raise ValueError(
+            f"collector: total_frames ({total_frames}) is smaller than one collection batch ({frames_per_batch}); "
+            "lower frames_per_batch or raise total_frames."
+        )
+    if frames_per_batch % max(env.batch_size.numel(), 1):
+        raise ValueError(
+            f"collector: frames_per_batch ({frames_per_batch}) must be a multiple of the number of parallel "
+            f"systems ({env.batch_size.numel()})."
+        )
+    policy = TensorDictSequential(controller, noise)
+    return Collector(
+        env, policy, frames_per_batch=frames_per_batch, total_frames=total_frames,
+        exploration_type=ExplorationType.RANDOM, auto_register_policy_transforms=False, trust_policy=True,
+    )
+
+
+def make_replay_buffer(size: int, batch_size: int) -> TensorDictReplayBuffer:
+    """Uniform replay (the prioritised buffer's C++ extension does not load with torch 2.13)."""
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(size), sampler=RandomSampler(), batch_size=batch_size,
+    )
+
+
+def make_optimizer(model: torch.nn.Module, *, lr: float, weight_decay: float = 0.0) -> torch.optim.Optimizer:
+    return torch.optim.Adam(model.parameters(), lr=lr, weight_decay=weight_decay)
+
+
+def make_logger(kind: str, out_dir, exp_name: str, **kwargs):
+    """A TorchRL logger writing under ``out_dir``: ``csv``, ``wandb`` (offline unless told otherwise) or ``none``."""
+    from torchrl.record.loggers import get_logger
+
+    if kind in ("none", "", None):
+        return None
+    if kind == "csv":
+        return get_logger("csv", logger_name=str(out_dir), experiment_name=exp_name)
+    if kind == "wandb":
+        wandb_kwargs = {"offline": kwargs.pop("offline", True), "project": kwargs.pop("project", "llearn-torchrl"),
+                        **kwargs}
+        return get_logger("wandb", logger_name=str(out_dir), experiment_name=exp_name, wandb_kwargs=wandb_kwargs)
+    raise ValueError(f"Unknown logger {kind!r}: expected csv, wandb or none.")

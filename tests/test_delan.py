@@ -1,0 +1,102 @@
+import pytest
+import torch
+
+from llearn_torchrl.envs import TwoLinkArm
+from llearn_torchrl.models import DeLaN
+
+
+@pytest.fixture(params=[(2, True, "softplus"), (3, [True, False, True], "tanh")], ids=["arm-like", "mixed"])
+def model(request):
+    n, angular, activation = request.param
+    return DeLaN(n, hidden_sizes=(16, 16), angular=angular, activation=activation).double()
+
+
+def _states(n, batch=32):
+    return (torch.randn(batch, n, dtype=torch.float64) for _ in range(3))
+
+
+def test_mass_matrix_symmetric_positive_definite(model):
+    q, _, _ = _states(model.n_dof, 256)
+    D = model.mass_matrix(q * 3)
+    torch.testing.assert_close(D, D.transpose(-1, -2))
+    assert torch.linalg.eigvalsh(D).min() >= model.epsilon * (1 - 1e-9)
+
+
+def test_ddot_minus_two_c_is_skew_symmetric(model):
+    q, qdot, x = _states(model.n_dof)
+    _, C, _ = model.terms(q, qdot)
+    # dD/dt along qdot by central differences in float64
+    h = 1e-6
+    D_dot = (model.mass_matrix(q + h * qdot) - model.mass_matrix(q - h * qdot)) / (2 * h)
+    form = (x.unsqueeze(-2) @ (D_dot - 2 * C) @ x.unsqueeze(-1)).squeeze()
+    assert form.abs().max() < 1e-6
+
+
+def test_structured_terms_equal_proposition_1(model):
+    q, qdot, _ = _states(model.n_dof)
+    for fast, ref in zip(model.terms(q, qdot), model.terms_from_lagrangian(q, qdot)):
+        torch.testing.assert_close(fast, ref, atol=1e-10, rtol=1e-10)
+
+
+def test_hessian_and_structured_inverse_dynamics_agree(model):
+    q, qdot, qddot = _states(model.n_dof)
+    u_fast = model.inverse_dynamics(q, qdot, qddot)
+    u_hess = model.inverse_dynamics(q, qdot, qddot, method="hessian")
+    torch.testing.assert_close(u_fast, u_hess, atol=1e-10, rtol=1e-10)
+    # and their parameter gradients agree too
+    g_fast = torch.autograd.grad(u_fast.sum(), list(model.parameters()), allow_unused=True)
+    g_hess = torch.autograd.grad(model.inverse_dynamics(q, qdot, qddot, method="hessian").sum(),
+                                 list(model.parameters()), allow_unused=True)
+    for a, b in zip(g_fast, g_hess):
+        if a is None or b is None:
+            assert a is None and b is None
+        else:
+            torch.testing.assert_close(a, b, atol=1e-9, rtol=1e-9)
+
+
+def test_angular_coordinates_are_periodic():
+    model = DeLaN(2, angular=True)
+    q, qdot = torch.randn(4, 2), torch.randn(4, 2)
+    for a, b in zip(model.terms(q, qdot), model.terms(q + 2 * torch.pi, qdot)):
+        torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4)
+
+
+def test_constructor_errors():
+    with pytest.raises(ValueError, match="activation"):
+        DeLaN(2, activation="relu")
+    with pytest.raises(ValueError, match="epsilon"):
+        DeLaN(2, epsilon=0.0)
+    with pytest.raises(ValueError, match="angular"):
+        DeLaN(2, angular=[True])
+
+
+def test_delan_recovers_arm_dynamics():
+    """Trained on arm data (exact inverse dynamics at sampled states), DeLaN recovers D, C and G on held-out states."""
+    arm = TwoLinkArm()
+    gen = torch.Generator().manual_seed(0)
+
+    def sample(n):
+        q = (torch.rand(n, 2, generator=gen) - 0.5) * 2.0
+        qdot = torch.randn(n, 2, generator=gen)
+        qddot = torch.randn(n, 2, generator=gen) * 3
+        return q, qdot, qddot, arm.inverse_dynamics(q, qdot, qddot)
+
+    model = DeLaN(2, hidden_sizes=(32, 32))
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, 1500)
+    q, qdot, qddot, u = sample(4096)
+    for _ in range(1500):
+        idx = torch.randint(0, 4096, (256,), generator=gen)
+        loss = (model.inverse_dynamics(q[idx], qdot[idx], qddot[idx]) - u[idx]).pow(2).sum(-1).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+    q, qdot, _, _ = sample(500)
+    with torch.no_grad():
+        D, C, G = model.terms(q, qdot)
+        Dt, Ct, Gt = arm.terms(q, qdot)
+    rel = lambda a, b, dims: ((a - b).norm(dim=dims) / b.norm(dim=dims).clamp_min(1e-3)).median()  # noqa: E731
+    assert rel(D, Dt, (-1, -2)) < 0.05
+    assert (C - Ct).norm(dim=(-1, -2)).median() < 0.05 * Ct.norm(dim=(-1, -2)).median() + 0.02
+    assert rel(G, Gt, -1) < 0.05

@@ -1,0 +1,119 @@
+import math
+
+import pytest
+import torch
+from torchrl.envs.utils import check_env_specs, step_mdp
+
+from llearn_torchrl.envs import Arm2DOFEnv, QuinticTrajectory, SineTrajectory, StepTrajectory, TwoLinkArm
+from llearn_torchrl.evaluation import evaluate_tracking
+from llearn_torchrl.modules import LyapunovController
+
+# D, C, G of the arm at fixed states, printed by an independent numpy implementation of the benchmark's conventions.
+REFERENCE_TERMS = [
+    ((0.3, -0.7), (1.0, -0.5), [[2.4308421872844885, 0.7154210936422443], [0.7154210936422443, 0.333]],
+     [[-0.16105442180942275, 0.16105442180942275], [-0.3221088436188455, 0.0]], [2.4384828719976808, -1.9100969690239307]),
+    ((1.2, 0.4), (-2.0, 1.5), [[2.587060994002885, 0.7935304970014425], [0.7935304970014425, 0.333]],
+     [[-0.2920637567314879, 0.09735458557716263], [-0.3894183423086505, 0.0]], [18.61786367292632, 4.902908522918583]),
+]
+
+
+@pytest.mark.parametrize("q, qdot, D_ref, C_ref, G_ref", REFERENCE_TERMS)
+def test_arm_terms_match_independent_reference(q, qdot, D_ref, C_ref, G_ref):
+    D, C, G = TwoLinkArm().double().terms(torch.tensor([q], dtype=torch.float64), torch.tensor([qdot], dtype=torch.float64))
+    torch.testing.assert_close(D[0], torch.tensor(D_ref, dtype=torch.float64))
+    torch.testing.assert_close(C[0], torch.tensor(C_ref, dtype=torch.float64))
+    torch.testing.assert_close(G[0], torch.tensor(G_ref, dtype=torch.float64))
+
+
+def test_payload_shifts_mass_and_gravity():
+    base, heavy = TwoLinkArm(), TwoLinkArm(payload=0.5)
+    q = torch.tensor([[0.5, 0.5]])
+    assert heavy.gravity(q)[0, 1] > base.gravity(q)[0, 1] * 1.5
+    assert heavy.mass_matrix(q)[0, 1, 1] > base.mass_matrix(q)[0, 1, 1]
+
+
+@pytest.mark.parametrize("batch", [(), (3,)])
+def test_arm_env_specs(batch):
+    check_env_specs(Arm2DOFEnv("sine", batch_size=batch))
+
+
+@pytest.mark.parametrize("ref", [
+    SineTrajectory(amplitude=[0.5, 0.2], frequency=[1.0, 1.5], duration=5.0, rate=[0.0, 0.2], phase=0.3),
+    QuinticTrajectory(start=[0.1, 0.0], goal=[math.pi / 4, math.pi / 3], move_time=2.0, duration=5.0),
+])
+def test_trajectory_derivatives_match_finite_differences(ref):
+    t = torch.linspace(0.1, 4.0, 50, dtype=torch.float64).unsqueeze(-1)
+    h = 1e-5
+    q_p, qd_p, _ = ref(t + h)
+    q_m, qd_m, _ = ref(t - h)
+    _, qd, qdd = ref(t)
+    torch.testing.assert_close((q_p - q_m) / (2 * h), qd, atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close((qd_p - qd_m) / (2 * h), qdd, atol=1e-5, rtol=1e-5)
+
+
+def test_quintic_endpoints_and_step_values():
+    ref = QuinticTrajectory(start=[0.0, 0.0], goal=[math.pi / 4, math.pi / 3], move_time=2.0, duration=10.0)
+    q, qd, qdd = ref(torch.tensor([[0.0], [2.0], [9.0]], dtype=torch.float64))
+    torch.testing.assert_close(q[1], torch.tensor([math.pi / 4, math.pi / 3], dtype=torch.float64))
+    assert qd.abs().max() < 1e-12 and qdd[[0, 2]].abs().max() < 1e-12
+    step = StepTrajectory([0.0, 2.0, 4.0], [[0.0], [0.2], [-0.2]], duration=6.0)
+    assert step(torch.tensor([[1.9], [2.0], [5.0]]))[0].flatten().tolist() == pytest.approx([0.0, 0.2, -0.2])
+
+
+def test_trajectory_rejects_bad_input():
+    with pytest.raises(ValueError, match="expected a scalar or 2 values"):
+        SineTrajectory(amplitude=[0.1, 0.2, 0.3], frequency=[1.0, 2.0], duration=1.0, n_dof=2)
+    with pytest.raises(ValueError, match="shape \\[\\*B, 1\\]"):
+        SineTrajectory(0.1, 1.0, duration=1.0)(torch.zeros(3))
+
+
+def test_oracle_matches_reference_figures():
+    """The true-model controller with Lambda=20, H=5 reproduces the independently computed oracle figures."""
+    for trajectory, rmse, itae in [("sine", 0.00394, 0.1016), ("quintic", 0.00029, 0.0022)]:
+        env = Arm2DOFEnv(trajectory)
+        controller = LyapunovController(TwoLinkArm(), 20.0, 5.0, action_low=-30.0, action_high=30.0)
+        metrics, rollout = evaluate_tracking(env, controller)
+        assert rollout.shape[0] == env.horizon
+        assert metrics["rmse"] == pytest.approx(rmse, rel=0.02)
+        assert metrics["itae"] == pytest.approx(itae, rel=0.08)
+
+
+def test_reset_does_not_rewrite_returned_observations():
+    env = Arm2DOFEnv("quintic", batch_size=2)
+    td = env.reset()
+    td["action"] = torch.full((2, 2), 20.0)
+    out = env.step(td)
+    q_before = out["next", "q"].clone()
+    env.reset()
+    torch.testing.assert_close(out["next", "q"], q_before)
+    assert q_before.abs().sum() > 0
+
+
+def test_partial_reset_and_truncation():
+    env = Arm2DOFEnv("quintic", batch_size=2)
+    ro = env.rollout(env.horizon + 5, break_when_any_done=False)
+    assert ro["next", "truncated"][:, env.horizon - 1].all()
+    assert not ro["next", "truncated"][:, : env.horizon - 1].any()
+    # after the automatic reset the episode clock restarts
+    assert ro["time"][:, env.horizon].abs().max() == 0
+
+
+def test_divergence_terminates_with_finite_data():
+    env = Arm2DOFEnv("quintic", max_velocity=0.5)
+    td = env.reset()
+    for _ in range(20):
+        td["action"] = torch.full((2,), 30.0)
+        td = env.step(td)
+        if td["next", "terminated"].any():
+            break
+        td = step_mdp(td)
+    assert td["next", "terminated"].all() and td["next", "done"].all()
+    assert torch.isfinite(td["next", "qdot"]).all()
+
+
+def test_action_is_clipped_to_torque_limit():
+    env = Arm2DOFEnv("quintic")
+    td = env.reset()
+    td["action"] = torch.tensor([100.0, -100.0])
+    out = env.step(td)
+    assert out["next", "u_applied"].tolist() == [30.0, -30.0]

@@ -1,0 +1,111 @@
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from llearn_torchrl.envs import Arm2DOFEnv, RigidBodyTrackingEnv, SineTrajectory, TwoLinkArm
+from llearn_torchrl.evaluation import evaluate_tracking
+from llearn_torchrl.models import DeLaN
+from llearn_torchrl.modules import AnnealedGaussianNoise, LyapunovController
+
+
+def _controller(model=None, **kw):
+    return LyapunovController(model or TwoLinkArm(), 20.0, 5.0, action_low=-30.0, action_high=30.0, **kw)
+
+
+def test_true_model_controller_tracks_sine():
+    metrics, _ = evaluate_tracking(Arm2DOFEnv("sine"), _controller())
+    assert metrics["rmse"] < 0.005
+
+
+def test_lyapunov_function_does_not_increase_on_the_learned_model():
+    """Closed loop where the plant is the learned model itself: V = 1/2 s^T D s of eq. (18) is non-increasing."""
+    torch.manual_seed(0)
+    model = DeLaN(2, hidden_sizes=(16, 16))
+    for p in model.parameters():
+        p.requires_grad_(False)
+    dt = 1 / 2000  # fine control step: the continuous-time argument of Proposition 2
+    ref = SineTrajectory(amplitude=0.5, frequency=[1.0, 1.5], duration=1.0)
+    env = RigidBodyTrackingEnv(model, ref, action_limit=1e6, control_dt=dt, substeps=1)
+    controller = LyapunovController(model, 20.0, 5.0, control_dt=dt)
+    ro = env.rollout(env.horizon, controller)
+    q, qdot = ro["next", "q"], ro["next", "qdot"]
+    s = ro["next", "qdot_ref"] + (ro["next", "q_ref"] - q) @ controller.Lambda.T - qdot
+    V = 0.5 * (s.unsqueeze(-2) @ model.mass_matrix(q) @ s.unsqueeze(-1)).squeeze()
+    assert V[0] > 1e-3  # there is something to dissipate
+    assert (V.diff() <= 1e-6 * V[0]).all()
+    assert V[-1] < 1e-2 * V[0]
+
+
+def test_integral_state_is_primed_and_reset_inside_a_collector():
+    controller = _controller(A=2.0)
+    env = controller.wrap_env(Arm2DOFEnv("quintic", batch_size=2))
+    collector = Collector(env, controller, frames_per_batch=2 * 500, total_frames=2 * 500,
+                          auto_register_policy_transforms=False)
+    data = next(iter(collector))
+    collector.shutdown()
+    d_hat = data["d_hat"]
+    assert d_hat.abs().max() > 0
+    starts = data["is_init"].squeeze(-1)
+    assert starts[:, 0].all() and starts[:, env.horizon].all()
+    assert d_hat[starts].abs().max() == 0  # reset at each episode start
+
+
+def test_controller_requires_primer_when_integral_is_on():
+    controller = _controller(A=2.0)
+    with pytest.raises(KeyError, match="wrap_env"):
+        Arm2DOFEnv("quintic").rollout(2, controller)
+
+
+def test_controller_rejects_bad_inputs_and_never_exceeds_limits():
+    controller = _controller()
+    td = Arm2DOFEnv("quintic").reset()
+    bad = td.clone()
+    bad["q_ref"][0] = float("nan")
+    with pytest.raises(ValueError, match="'q_ref' contains NaN"):
+        controller(bad)
+    bad = td.clone().set("qdot", torch.zeros(3))
+    with pytest.raises(ValueError, match="'qdot' must have 2 coordinates"):
+        controller(bad)
+    bad = td.clone().set("q", torch.zeros(2, dtype=torch.long))
+    with pytest.raises(TypeError, match="floating-point"):
+        controller(bad)
+    far = td.clone().set("q_ref", torch.tensor([3.0, -3.0]))
+    u = controller(far)["action"]
+    assert u.abs().max() <= 30.0
+    with pytest.raises(ValueError, match="positive definite"):
+        LyapunovController(TwoLinkArm(), Lambda=-1.0, H=5.0)
+
+
+def test_noise_schedule_follows_algorithm_1():
+    noise = AnnealedGaussianNoise(4.0, total_frames=100, frames_per_batch=25, action_low=-30, action_high=30)
+    sigmas = []
+    with set_exploration_type(ExplorationType.RANDOM):
+        for _ in range(4):
+            sigmas.append(float(noise.sigma))
+            for _ in range(5):
+                noise(TensorDict(action=torch.zeros(5, 2), batch_size=[5]))
+    assert sigmas == pytest.approx([4.0 * (1 - k / 4) for k in range(1, 5)])
+    td = TensorDict(action=torch.zeros(5, 2), batch_size=[5])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        assert noise(td)["action"].abs().max() == 0
+
+
+def test_noise_is_clipped_to_actuator_limits():
+    noise = AnnealedGaussianNoise(100.0, total_frames=100, frames_per_batch=10, action_low=-1.0, action_high=1.0)
+    with set_exploration_type(ExplorationType.RANDOM):
+        out = noise(TensorDict(action=torch.zeros(1000, 2), batch_size=[1000]))["action"]
+    assert out.abs().max() <= 1.0 and out.std() > 0.5
+
+
+def test_noisy_policy_in_sequence():
+    policy = TensorDictSequential(_controller(), AnnealedGaussianNoise(1.0, total_frames=10, frames_per_batch=5,
+                                                                       action_low=-30, action_high=30))
+    td = Arm2DOFEnv("quintic").reset()
+    with set_exploration_type(ExplorationType.RANDOM):
+        noisy = policy(td.clone())["action"]
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        clean = policy(td.clone())["action"]
+    assert not torch.allclose(noisy, clean)

@@ -1,0 +1,73 @@
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from llearn_torchrl import evaluate_tracking, load_controller
+from llearn_torchrl.envs import Arm2DOFEnv
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["collector.total_frames=96", "collector.frames_per_batch=48", "env.trajectory=quintic", "progress=false"]
+
+
+def _train(tmp_path, *overrides, check=True):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "WANDB_SILENT": "true", "WANDB_MODE": "offline"}
+    cmd = [sys.executable, "-m", "llearn_torchrl.train", *overrides, f"hydra.run.dir={tmp_path}"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path.parent, timeout=300)
+    if check:
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def test_tiny_llearn_run_writes_outputs_and_checkpoint_reloads(tmp_path):
+    _train(tmp_path, "+env=arm2dof", "algo.updates_per_iteration=3", *TINY)
+    result = json.loads((tmp_path / "eval.json").read_text())
+    assert {"env", "trajectory", "algo", "seed", "samples", "rmse", "itae", "train_time_s"} <= result.keys()
+    assert result["samples"] == 96 and result["algo"] == "llearn" and result["trajectory"] == "quintic"
+    assert (tmp_path / "tracking.png").stat().st_size > 10_000
+    controller, meta = load_controller(tmp_path / "checkpoint.pt", env="arm2dof")
+    metrics, _ = evaluate_tracking(controller.wrap_env(Arm2DOFEnv("quintic")), controller)
+    assert metrics["rmse"] == pytest.approx(result["rmse"], rel=1e-5)
+    with pytest.raises(ValueError, match="trained on env 'arm2dof'"):
+        load_controller(tmp_path / "checkpoint.pt", env="crazyflie")
+    assert list((tmp_path).rglob("*.csv")), "csv logger wrote nothing"
+
+
+def test_oracle_run_and_wandb_offline(tmp_path):
+    _train(tmp_path, "+env=arm2dof", "algo=oracle", "logger=wandb", *TINY)
+    result = json.loads((tmp_path / "eval.json").read_text())
+    assert result["samples"] == 0 and result["rmse"] < 1e-3
+    assert list((tmp_path / "wandb").glob("offline-run-*"))
+
+
+def test_missing_env_lists_the_available_ones(tmp_path):
+    proc = _train(tmp_path, check=False)
+    assert proc.returncode != 0
+    assert "+env=NAME" in proc.stderr and "arm2dof" in proc.stderr
+
+
+def test_invalid_configuration_is_one_clear_message(tmp_path):
+    proc = _train(tmp_path, "+env=arm2dof", "env.trajectory=zigzag", "logger=none", check=False)
+    assert proc.returncode != 0
+    assert "Invalid configuration" in proc.stderr and "zigzag" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_missing_checkpoint_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="No checkpoint"):
+        load_controller(tmp_path / "nope.pt")
+
+
+def test_pendulum_example_trains_and_tracks():
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        import pendulum
+    finally:
+        sys.path.pop(0)
+    torch.manual_seed(0)
+    out = pendulum.main(frames=1000, frames_per_batch=500, updates=150)
+    assert out["llearn"]["rmse"] < 3 * out["oracle"]["rmse"] + 0.01
