@@ -25,7 +25,7 @@ def tracking_metrics(rollout: TensorDictBase, horizon: int | None = None) -> dic
         >>> td = TensorDict({"next": {"q": torch.full((48, 2), 0.03), "q_ref": torch.zeros(48, 2),
         ...                           "time": torch.arange(1, 49.0).unsqueeze(-1) / 48}}, batch_size=[48])
         >>> {k: round(v, 4) for k, v in tracking_metrics(td).items()}
-        {'rmse': 0.0424, 'itae': 0.0216}
+        {'rmse': 0.0424, 'itae': 0.0217}
     """
     e = (rollout["next", "q"] - rollout["next", "q_ref"]).norm(dim=-1)
     t = rollout["next", "time"].squeeze(-1)

@@ -60,21 +60,31 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         frames, per_batch = cfg.collector.total_frames, cfg.collector.frames_per_batch
         noise = make_noise(train_env, sigma_init=_plain(cfg.noise.sigma_init), total_frames=frames,
                            frames_per_batch=per_batch)
-        collector = make_collector(train_env, controller, noise, frames_per_batch=per_batch, total_frames=frames)
+        state = _resume_state(cfg, out_dir)
+        done = 0 if state is None else state["frames"]
+        collector = None
+        if done < frames:  # a resumed run collects only what is left: no sample twice
+            collector = make_collector(train_env, controller, noise, frames_per_batch=per_batch,
+                                       total_frames=frames - done)
         loss = DeLaNLoss(model, control_dt=eval_env.control_dt, **_plain(algo.loss))
+        # train on the force actually applied (after actuator saturation), which every shipped env reports
+        loss.set_keys(action=("next", "u_applied"))
         trainer = LLearningTrainer(
             collector=collector, loss_module=loss, replay_buffer=make_replay_buffer(algo.buffer_size, algo.batch_size),
             optimizer=make_optimizer(model, lr=algo.optim.lr, weight_decay=algo.optim.weight_decay),
-            controller=controller, eval_env=controller.wrap_env(eval_env), updates_per_iteration=algo.updates_per_iteration,
-            e_min=algo.e_min, grad_clip=algo.optim.grad_clip, logger=logger, progress=cfg.progress,
+            controller=controller, eval_env=controller.wrap_env(eval_env),
+            updates_per_iteration=algo.updates_per_iteration, e_min=algo.e_min, grad_clip=algo.optim.grad_clip,
+            logger=logger, progress=cfg.progress, noise=noise, on_iteration=_checkpointer(cfg, out_dir),
         )
-        summary = trainer.train()
+        if state is not None:
+            trainer.load_state_dict(state)
+        summary = trainer.train() if collector is not None else trainer.summary()
     metrics, rollout = evaluate_tracking(controller.wrap_env(eval_env), controller)
     result = {
         "env": env_name, "trajectory": trajectory, "algo": cfg.algo.name, "seed": int(cfg.seed),
         "samples": int(summary["samples"]), "rmse": metrics["rmse"], "itae": metrics["itae"],
         "train_time_s": float(summary["train_time_s"]),
-        **{k: v for k, v in summary.items() if k.startswith("time_") or k in ("diverged_transitions", "iteration")},
+        **{k: v for k, v in summary.items() if k.startswith("time_") or k in _SUMMARY_KEYS},
     }
     (out_dir / "eval.json").write_text(json.dumps(result, indent=2))
     save_atomic(controller_state(controller, env=env_name, trajectory=trajectory, algo=cfg.algo.name,
@@ -82,12 +92,44 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
                                  extra={"eval": result, "config": OmegaConf.to_container(cfg, resolve=True)}),
                 out_dir / "checkpoint.pt")
     if cfg.plot:
-        plot_tracking({cfg.algo.name: rollout}, out_dir / "tracking.png",
+        plot_tracking({cfg.algo.name: rollout}, out_dir / "tracking.png", names=eval_env.coordinate_names,
                       title=f"{env_name} / {trajectory}: RMSE {metrics['rmse']:.4g}, ITAE {metrics['itae']:.4g}")
     if logger is not None:
         for k in ("rmse", "itae"):
             logger.log_scalar(f"final/{k}", metrics[k], step=result["samples"])
     return result
+
+
+STATE_FILE = "state.pt"
+_SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "iterations", "iteration")
+
+
+def _resume_state(cfg: DictConfig, out_dir: Path) -> dict | None:
+    if not cfg.resume:
+        return None
+    path = out_dir / STATE_FILE
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"resume=true but there is no {STATE_FILE} in {str(out_dir)!r}: pass the interrupted run's directory as "
+            "hydra.run.dir=... (and the same overrides)."
+        )
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    saved = state["config"]
+    for key in ("env", "collector", "algo"):
+        if saved[key] != OmegaConf.to_container(cfg[key], resolve=True):
+            raise ValueError(f"resume: the run in {str(out_dir)!r} was started with a different {key!r} configuration.")
+    return state["trainer"]
+
+
+def _checkpointer(cfg: DictConfig, out_dir: Path):
+    interval = int(cfg.checkpoint_interval)
+    config = OmegaConf.to_container(cfg, resolve=True)
+
+    def save(trainer: LLearningTrainer, record: dict) -> None:
+        if interval > 0 and trainer.iteration % interval == 0:
+            save_atomic({"config": config, "trainer": trainer.state_dict()}, out_dir / STATE_FILE)
+
+    return save
 
 
 def _controller_kwargs(controller) -> dict:
@@ -111,6 +153,8 @@ def main(cfg: DictConfig) -> dict:
         result = run(cfg, out_dir)
     except (ValueError, FileNotFoundError) as err:
         sys.exit(f"Invalid configuration: {err}")
+    except KeyboardInterrupt:
+        sys.exit(f"Interrupted. Continue with the same overrides plus: resume=true hydra.run.dir={out_dir}")
     print(json.dumps(result))
     return result
 

@@ -117,3 +117,20 @@ def test_action_is_clipped_to_torque_limit():
     td["action"] = torch.tensor([100.0, -100.0])
     out = env.step(td)
     assert out["next", "u_applied"].tolist() == [30.0, -30.0]
+
+
+def test_gymnasium_registration_passes_checker():
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make("llearn_torchrl/Arm2DOF-v0", trajectory="quintic")
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    total = 0
+    for _ in range(env.unwrapped.env.horizon):
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample() * 0)
+        total += 1
+        if terminated or truncated:
+            break
+    assert truncated and total == 480
+    assert env.action_space.contains(env.action_space.sample())

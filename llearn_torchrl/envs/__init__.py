@@ -1,10 +1,19 @@
 """Systems and reference trajectories."""
 from llearn_torchrl.envs.arm2dof import ARM_TRAJECTORIES, Arm2DOFEnv, arm_trajectory
+from llearn_torchrl.envs.crazyflie import (
+    CRAZYFLIE_TRAJECTORIES,
+    CrazyflieAttitude,
+    CrazyflieEnv,
+    CrazyflieParameters,
+    crazyflie_trajectory,
+)
+from llearn_torchrl.envs.gym import TrackingGymEnv, register_envs
 from llearn_torchrl.envs.rigid_body import LagrangianSystem, RigidBodyTrackingEnv, TwoLinkArm
 from llearn_torchrl.envs.tracking import TrackingEnvBase
 from llearn_torchrl.envs.trajectories import QuinticTrajectory, SineTrajectory, StepTrajectory, Trajectory
 
 __all__ = [
+    "CRAZYFLIE_TRAJECTORIES", "CrazyflieAttitude", "CrazyflieEnv", "CrazyflieParameters", "crazyflie_trajectory",
     "ARM_TRAJECTORIES", "Arm2DOFEnv", "arm_trajectory", "LagrangianSystem", "RigidBodyTrackingEnv", "TwoLinkArm",
-    "TrackingEnvBase", "QuinticTrajectory", "SineTrajectory", "StepTrajectory", "Trajectory",
+    "TrackingEnvBase", "TrackingGymEnv", "register_envs", "QuinticTrajectory", "SineTrajectory", "StepTrajectory", "Trajectory",
 ]

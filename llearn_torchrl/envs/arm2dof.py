@@ -46,6 +46,8 @@ class Arm2DOFEnv(RigidBodyTrackingEnv):
         torch.Size([4, 3, 2])
     """
 
+    coordinate_names = ("alpha", "beta")
+
     def __init__(
         self, trajectory: str | Trajectory = "sine", *, batch_size=(), torque_limit: float = 30.0,
         payload: float = 0.0, control_dt: float = 1 / 48, substeps: int = 5, **kwargs,

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from llearn_torchrl.envs.arm2dof import ARM_TRAJECTORIES, Arm2DOFEnv
+from llearn_torchrl.envs.crazyflie import CRAZYFLIE_TRAJECTORIES, CrazyflieAttitude, CrazyflieEnv
 from llearn_torchrl.envs.rigid_body import LagrangianSystem, TwoLinkArm
 from llearn_torchrl.envs.tracking import TrackingEnvBase
 
@@ -14,9 +15,18 @@ def _arm_model(**kwargs) -> LagrangianSystem:
     return TwoLinkArm(payload=kwargs.get("payload", 0.0))
 
 
+def _crazyflie(trajectory: str, batch_size, **kwargs) -> TrackingEnvBase:
+    return CrazyflieEnv(trajectory, batch_size=batch_size, **kwargs)
+
+
+def _crazyflie_model(**kwargs) -> LagrangianSystem:
+    return CrazyflieAttitude.from_urdf()
+
+
 # name -> (env builder, true-model builder for the oracle, trajectories, which coordinates are angles)
 ENVS = {
     "arm2dof": (_arm, _arm_model, ARM_TRAJECTORIES, (True, True)),
+    "crazyflie": (_crazyflie, _crazyflie_model, CRAZYFLIE_TRAJECTORIES, (True, True, True)),
 }
 
 

@@ -42,6 +42,7 @@ class TrackingEnvBase(EnvBase):
     """
 
     batch_locked = True
+    coordinate_names: tuple[str, ...] | None = None
 
     def __init__(
         self,

@@ -56,6 +56,11 @@ class LLearningTrainer:
         logger: a TorchRL logger (``log_scalar(name, value, step)``) or ``None``.
         progress: show a progress bar.
         on_iteration: called as ``on_iteration(trainer, record)`` after each iteration (checkpointing, custom logs).
+        noise: the exploration module inside the collector's policy; its schedule is saved by :meth:`state_dict`.
+
+    A run interrupted between iterations continues from :meth:`state_dict`: build the same components with a
+    collector for the remaining frames (``total - trainer.frames``), call :meth:`load_state_dict`, then
+    :meth:`train`.
     """
 
     def __init__(
@@ -73,13 +78,14 @@ class LLearningTrainer:
         logger=None,
         progress: bool = True,
         on_iteration: Callable[[LLearningTrainer, dict], None] | None = None,
+        noise: torch.nn.Module | None = None,
     ) -> None:
         if updates_per_iteration < 0:
             raise ValueError(f"updates_per_iteration: expected >= 0, got {updates_per_iteration}.")
         self.collector, self.loss_module, self.optimizer = collector, loss_module, optimizer
         self.replay_buffer, self.controller, self.eval_env = replay_buffer, controller, eval_env
         self.updates_per_iteration, self.e_min, self.grad_clip = int(updates_per_iteration), float(e_min), grad_clip
-        self.logger, self.progress, self.on_iteration = logger, progress, on_iteration
+        self.logger, self.progress, self.on_iteration, self.noise = logger, progress, on_iteration, noise
         self.timer = Timer()
         self.iteration = 0
         self.frames = 0
@@ -88,6 +94,28 @@ class LLearningTrainer:
         self.best_state: dict | None = None
         self.history: list[dict] = []
         self._loss_keys = list(dict.fromkeys(loss_module.in_keys))
+
+    def state_dict(self) -> dict:
+        """Everything needed to continue training: model, optimiser, noise schedule, buffer, counters, RNG."""
+        return {
+            "model": self.controller.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+            "noise": None if self.noise is None else self.noise.state_dict(),
+            "replay_buffer": self.replay_buffer.state_dict(), "iteration": self.iteration, "frames": self.frames,
+            "diverged_transitions": self.diverged_transitions, "best": self.best, "best_state": self.best_state,
+            "history": self.history, "timer": dict(self.timer.totals), "torch_rng": torch.get_rng_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.controller.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        if self.noise is not None and state["noise"] is not None:
+            self.noise.load_state_dict(state["noise"])
+        self.replay_buffer.load_state_dict(state["replay_buffer"])
+        self.iteration, self.frames = state["iteration"], state["frames"]
+        self.diverged_transitions, self.best = state["diverged_transitions"], state["best"]
+        self.best_state, self.history = state["best_state"], state["history"]
+        self.timer.totals = dict(state["timer"])
+        torch.set_rng_state(state["torch_rng"])
 
     def _store(self, data: TensorDictBase) -> int:
         data = data.reshape(-1)
@@ -122,7 +150,8 @@ class LLearningTrainer:
     def train(self) -> dict:
         """Run Algorithm 1 until the collector's budget is spent or ``E_min`` is reached; returns the summary."""
         total = getattr(self.collector, "total_frames", None)
-        bar = tqdm(total=total, disable=not self.progress, desc="L-Learning", unit="frames")
+        total = None if total is None or total < 0 else total + self.frames
+        bar = tqdm(total=total, initial=self.frames, disable=not self.progress, desc="L-Learning", unit="frames")
         iterator = iter(self.collector)
         while True:
             with self.timer("collect"):
@@ -152,11 +181,16 @@ class LLearningTrainer:
                 break
         bar.close()
         self.collector.shutdown()
+        return self.summary()
+
+    def summary(self) -> dict:
+        """Load the best model into the controller and return the figures of the run so far."""
         if self.best_state is not None:
             self.controller.model.load_state_dict(self.best_state)
         times = self.timer.totals
         return {
             **self.best, "samples": self.frames, "diverged_transitions": self.diverged_transitions,
+            "transitions_stored": len(self.replay_buffer), "iterations": self.iteration,
             "train_time_s": times.get("collect", 0.0) + times.get("train", 0.0),
             "time_collect_s": times.get("collect", 0.0), "time_update_s": times.get("train", 0.0),
             "time_eval_s": times.get("eval", 0.0),

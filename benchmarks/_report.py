@@ -1,0 +1,67 @@
+"""Shared bits of the benchmark scripts: running a configured training in-process, machine facts, results.md."""
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import platform
+import re
+import statistics
+import sys
+from pathlib import Path
+
+import torch
+from hydra import compose, initialize_config_module
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS_MD = ROOT / "docs" / "results.md"
+RESULTS_DIR = ROOT / "benchmarks" / "results"
+
+
+def run_training(overrides: list[str], out_dir: Path) -> dict:
+    """``python -m llearn_torchrl.train <overrides>`` in this process, writing into ``out_dir``."""
+    from llearn_torchrl.train import run
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with initialize_config_module("llearn_torchrl.configs", version_base="1.3"):
+        cfg = compose("config", overrides=overrides)
+    return run(cfg, out_dir)
+
+
+def machine() -> str:
+    cpu = platform.processor() or ""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+        cpu = re.search(r"model name\s*:\s*(.*)", text).group(1)
+    except (OSError, AttributeError):
+        pass
+    threads = torch.get_num_threads()
+    return f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__}, {threads} threads, Python {platform.python_version()}"
+
+
+def stamp() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+
+
+def command() -> str:
+    return "python " + " ".join([os.path.relpath(sys.argv[0], ROOT), *sys.argv[1:]])
+
+
+def mean_std(values: list[float]) -> str:
+    if len(values) == 1:
+        return f"{values[0]:.4g}"
+    return f"{statistics.mean(values):.4g} ± {statistics.stdev(values):.2g}"
+
+
+def write_section(name: str, markdown: str, data: dict) -> None:
+    """Replace the ``name`` section of docs/results.md (between its markers) and save the raw figures as JSON."""
+    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+    (RESULTS_DIR / f"{name}.json").write_text(json.dumps(data, indent=2))
+    begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+    text = RESULTS_MD.read_text() if RESULTS_MD.exists() else "# Results\n"
+    block = f"{begin}\n{markdown.strip()}\n{end}"
+    if begin in text:
+        text = re.sub(re.escape(begin) + ".*?" + re.escape(end), lambda _: block, text, flags=re.S)
+    else:
+        text = text.rstrip() + "\n\n" + block + "\n"
+    RESULTS_MD.write_text(text)

@@ -1,0 +1,22 @@
+# @package _global_
+# Crazyflie 2.0 attitude in PyBullet (Table 3): plant constants live in llearn_torchrl/envs/crazyflie.py and the URDF.
+env:
+  name: crazyflie
+  trajectory: step       # step | sine
+  num_envs: 4            # drones simulated side by side during collection (one PyBullet client each)
+  kwargs:                # forwarded to CrazyflieEnv
+    tilt_compensation: true  # hover thrust / (cos roll cos pitch), capped at 2x
+    start_height: 10.0       # m; no ground plane, the drone cannot reach the ground in 10 s
+
+collector:
+  total_frames: 100000
+  frames_per_batch: 10000
+
+controller:
+  Lambda: 25.0
+  H: 3.0e-4             # about 20x the inertia; 1e-3 already saturates the rotors
+  A: null
+  alpha: [5.0, 0.1, 1.0]
+
+noise:
+  sigma_init: [1.0e-3, 1.0e-3, 5.0e-4]  # I_0 per axis, N m (the torque limits are 8.6e-3, 8.6e-3, 3.3e-3)

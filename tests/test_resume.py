@@ -1,0 +1,44 @@
+"""Interrupted training continues from its last checkpoint and collects exactly the configured budget."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+ARGS = ["+env=arm2dof", "env.trajectory=quintic", "collector.total_frames=480", "collector.frames_per_batch=96",
+        "algo.updates_per_iteration=20", "logger=none", "progress=false", "plot=false", "env.num_envs=8"]
+
+
+def _cmd(run_dir, *extra):
+    return [sys.executable, "-m", "llearn_torchrl.train", *ARGS, f"hydra.run.dir={run_dir}", *extra]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT], ids=["KILL", "TERM", "INT"])
+def test_killed_run_resumes_with_exact_sample_count(tmp_path, sig):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(_cmd(tmp_path), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    state = tmp_path / "state.pt"
+    deadline = time.time() + 240
+    while not state.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert state.exists(), proc.communicate()[1][-2000:]
+    proc.send_signal(sig)
+    proc.communicate(timeout=60)
+    assert not (tmp_path / "eval.json").exists(), "the run finished before it could be interrupted"
+    done = subprocess.run(_cmd(tmp_path, "resume=true"), env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    result = json.loads((tmp_path / "eval.json").read_text())
+    assert result["samples"] == 480
+    assert result["transitions_stored"] + result["diverged_transitions"] == 480
+    assert result["iterations"] == 5
+
+
+def test_resume_without_state_is_a_clear_error(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run(_cmd(tmp_path, "resume=true"), env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and "no state.pt" in proc.stderr
