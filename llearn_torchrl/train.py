@@ -20,6 +20,7 @@ from llearn_torchrl.envs.registry import ENVS, angular_coordinates, make_env, tr
 from llearn_torchrl.evaluation import evaluate_tracking
 from llearn_torchrl.objectives.delan_loss import DeLaNLoss
 from llearn_torchrl.plotting import plot_tracking
+from llearn_torchrl.stability import stability_report
 from llearn_torchrl.trainers.factories import (
     make_collector,
     make_controller,
@@ -87,6 +88,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         **{k: v for k, v in summary.items() if k.startswith("time_") or k in _SUMMARY_KEYS},
     }
     (out_dir / "eval.json").write_text(json.dumps(result, indent=2))
+    (out_dir / "stability.json").write_text(json.dumps(stability_report(controller, rollout), indent=2))
     save_atomic(controller_state(controller, env=env_name, trajectory=trajectory, algo=cfg.algo.name,
                                  model_kwargs=model_kwargs, controller_kwargs=_controller_kwargs(controller),
                                  extra={"eval": result, "config": OmegaConf.to_container(cfg, resolve=True)}),

@@ -29,6 +29,7 @@ def test_tiny_llearn_run_writes_outputs_and_checkpoint_reloads(tmp_path):
     assert {"env", "trajectory", "algo", "seed", "samples", "rmse", "itae", "train_time_s"} <= result.keys()
     assert result["samples"] == 96 and result["algo"] == "llearn" and result["trajectory"] == "quintic"
     assert (tmp_path / "tracking.png").stat().st_size > 10_000
+    assert json.loads((tmp_path / "stability.json").read_text())["min_eig_mass_matrix"] > 0
     controller, meta = load_controller(tmp_path / "checkpoint.pt", env="arm2dof")
     metrics, _ = evaluate_tracking(controller.wrap_env(Arm2DOFEnv("quintic")), controller)
     assert metrics["rmse"] == pytest.approx(result["rmse"], rel=1e-5)
@@ -71,3 +72,12 @@ def test_pendulum_example_trains_and_tracks():
     torch.manual_seed(0)
     out = pendulum.main(frames=1000, frames_per_batch=500, updates=150)
     assert out["llearn"]["rmse"] < 3 * out["oracle"]["rmse"] + 0.01
+
+
+def test_same_seed_same_figures(tmp_path):
+    runs = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        _train(out, "+env=arm2dof", "algo.updates_per_iteration=5", "logger=none", "plot=false", "seed=3", *TINY)
+        runs.append(json.loads((out / "eval.json").read_text()))
+    assert runs[0]["rmse"] == runs[1]["rmse"] and runs[0]["itae"] == runs[1]["itae"]
