@@ -36,6 +36,6 @@ __all__ = [
     "Arm2DOFEnv", "AnnealedGaussianNoise", "DeLaN", "DeLaNLoss", "LLearningTrainer", "LagrangianSystem",
     "LyapunovController", "QuinticTrajectory", "RigidBodyTrackingEnv", "SineTrajectory", "StepTrajectory",
     "TrackingEnvBase", "Trajectory", "TwoLinkArm", "evaluate_tracking", "load_controller", "make_collector",
-    "make_controller", "make_model", "make_noise", "make_optimizer", "make_replay_buffer", "tracking_metrics",
-    "tracking_rollout",
+    "make_controller", "make_lr_scheduler", "make_model", "make_noise", "make_optimizer", "make_replay_buffer",
+    "tracking_metrics", "tracking_rollout",
 ]

@@ -1,4 +1,4 @@
-"""Hydra entry point: ``python -m llearn_torchrl.train +env=arm2dof [algo=llearn|oracle] [overrides]``.
+"""Hydra entry point: ``python -m llearn_torchrl.train +env=arm2dof [algo=llearn|oracle|pid|sac|td3|sb3_sac|sb3_td3]``.
 
 Reads top to bottom: seed, environments, model and controller, collector, loss, buffer, optimiser, Algorithm 1,
 then the deterministic evaluation and the run directory's outputs (``eval.json``, ``checkpoint.pt``,
@@ -15,6 +15,7 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from llearn_torchrl.baselines import BASELINES
 from llearn_torchrl.checkpoint import controller_state, save_atomic
 from llearn_torchrl.envs.registry import ENVS, angular_coordinates, make_env, true_model
 from llearn_torchrl.evaluation import evaluate_tracking
@@ -25,6 +26,7 @@ from llearn_torchrl.trainers.factories import (
     make_collector,
     make_controller,
     make_logger,
+    make_lr_scheduler,
     make_model,
     make_noise,
     make_optimizer,
@@ -47,6 +49,8 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     eval_env.set_seed(cfg.seed)
     logger = make_logger(cfg.logger.type, out_dir, f"{env_name}-{trajectory}-{cfg.algo.name}",
                          **{k: v for k, v in _plain(cfg.logger).items() if k != "type"})
+    if cfg.algo.name in BASELINES:
+        return _run_baseline(cfg, out_dir, logger)
     model_kwargs = None
     if cfg.algo.name == "oracle":
         controller = make_controller(true_model(env_name, **env_kwargs), eval_env, **controller_kwargs)
@@ -67,12 +71,15 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         if done < frames:  # a resumed run collects only what is left: no sample twice
             collector = make_collector(train_env, controller, noise, frames_per_batch=per_batch,
                                        total_frames=frames - done)
+        optimizer = make_optimizer(model, lr=algo.optim.lr, weight_decay=algo.optim.weight_decay)
         loss = DeLaNLoss(model, control_dt=eval_env.control_dt, **_plain(algo.loss))
         # train on the force actually applied (after actuator saturation), which every shipped env reports
         loss.set_keys(action=("next", "u_applied"))
         trainer = LLearningTrainer(
             collector=collector, loss_module=loss, replay_buffer=make_replay_buffer(algo.buffer_size, algo.batch_size),
-            optimizer=make_optimizer(model, lr=algo.optim.lr, weight_decay=algo.optim.weight_decay),
+            optimizer=optimizer, lr_scheduler=make_lr_scheduler(
+                optimizer, total_updates=(frames // per_batch) * algo.updates_per_iteration,
+                warmup_updates=algo.optim.warmup_updates, final_fraction=algo.optim.final_lr_fraction),
             controller=controller, eval_env=controller.wrap_env(eval_env),
             updates_per_iteration=algo.updates_per_iteration, e_min=algo.e_min, grad_clip=algo.optim.grad_clip,
             logger=logger, progress=cfg.progress, noise=noise, on_iteration=_checkpointer(cfg, out_dir),
@@ -99,6 +106,37 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     if logger is not None:
         for k in ("rmse", "itae"):
             logger.log_scalar(f"final/{k}", metrics[k], step=result["samples"])
+    return result
+
+
+def _run_baseline(cfg: DictConfig, out_dir: Path, logger) -> dict:
+    """``algo=pid|sac|td3|sb3_sac|sb3_td3``: train through ``llearn_torchrl.baselines``, then the same outputs."""
+    algo = _plain(cfg.algo)
+    name = algo.pop("name")
+    if cfg.resume:
+        raise ValueError(f"resume=true is not supported for algo={name} yet: rerun it from the start.")
+    common = {"env_name": cfg.env.name, "trajectory": cfg.env.trajectory, "env_kwargs": _plain(cfg.env.kwargs) or {},
+              "seed": int(cfg.seed), "progress": cfg.progress}
+    budget = {"total_frames": int(cfg.collector.total_frames)}  # one sample budget knob for every learner
+    extra = {"pid": {"logger": logger}, "sb3_sac": {**budget, "log_dir": out_dir}, "sb3_td3": {**budget, "log_dir": out_dir}}
+    run_ = BASELINES[name](**common, **extra.get(name, {**budget, "num_envs": int(cfg.env.num_envs), "logger": logger}),
+                           **algo)
+    metrics, rollout = evaluate_tracking(run_.eval_env, run_.policy)
+    result = {"env": cfg.env.name, "trajectory": cfg.env.trajectory, "algo": name, "seed": int(cfg.seed),
+              "samples": int(run_.summary["samples"]), "rmse": metrics["rmse"], "itae": metrics["itae"],
+              "train_time_s": float(run_.summary["train_time_s"]), **run_.summary}
+    (out_dir / "eval.json").write_text(json.dumps(result, indent=2))
+    save_atomic({"kind": "baseline", "env": cfg.env.name, "trajectory": cfg.env.trajectory, "algo": name,
+                 "baseline": run_.state, "eval": result, "config": OmegaConf.to_container(cfg, resolve=True)},
+                out_dir / "checkpoint.pt")
+    if cfg.plot:
+        names = getattr(run_.eval_env, "base_env", run_.eval_env).coordinate_names
+        plot_tracking({name: rollout}, out_dir / "tracking.png", names=names,
+                      title=f"{cfg.env.name} / {cfg.env.trajectory}: RMSE {metrics['rmse']:.4g}, ITAE {metrics['itae']:.4g}")
+    if logger is not None:
+        for k in ("rmse", "itae"):
+            logger.log_scalar(f"final/{k}", metrics[k], step=result["samples"])
+    run_.eval_env.close()
     return result
 
 

@@ -86,6 +86,12 @@ class DeLaN(LagrangianSystem):
         self.n_dof, self.epsilon, self.activation = n_dof, float(epsilon), activation
         self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
         self.register_buffer("angular", torch.tensor(angular))
+        idx = torch.arange(n_dof)
+        self.register_buffer("_angular_idx", idx[self.angular], persistent=False)
+        self.register_buffer("_linear_idx", idx[~self.angular], persistent=False)
+        eye = torch.eye(n_dof)  # selection matrices: d q_i / d q_k for the angular / linear inputs
+        self.register_buffer("_select_angular", eye[:, self.angular].contiguous(), persistent=False)
+        self.register_buffer("_select_linear", eye[:, ~self.angular].contiguous(), persistent=False)
         n_features = n_dof + int(sum(angular))
         n_tril = n_dof * (n_dof + 1) // 2
         self.mass_net = self._mlp(n_features, n_tril)
@@ -103,48 +109,51 @@ class DeLaN(LagrangianSystem):
 
     # ------------------------------------------------------------- networks
     def _features(self, q: torch.Tensor, with_jacobian: bool):
-        ang = self.angular
-        x = torch.cat([torch.sin(q[..., ang]), torch.cos(q[..., ang]), q[..., ~ang]], -1)
+        """Network inputs ``x = (sin q_a, cos q_a, q_l)`` and, optionally, ``dx/dq`` laid out as ``[*B, n, F]``."""
+        qa, ql = q.index_select(-1, self._angular_idx), q.index_select(-1, self._linear_idx)
+        sa, ca = torch.sin(qa), torch.cos(qa)
+        x = torch.cat([sa, ca, ql], -1)
         if not with_jacobian:
             return x, None
-        # d(sin q_i)/dq_i = cos q_i, d(cos q_i)/dq_i = -sin q_i, d q_j/dq_j = 1, arranged as x's rows.
-        eye = torch.eye(self.n_dof, dtype=q.dtype, device=q.device)
-        jac = torch.cat([
-            eye[ang] * torch.cos(q[..., ang]).unsqueeze(-1),
-            -eye[ang] * torch.sin(q[..., ang]).unsqueeze(-1),
-            eye[~ang].expand(*q.shape[:-1], -1, -1),
-        ], -2)
+        sel_a, sel_l = self._select_angular.to(q.dtype), self._select_linear.to(q.dtype)
+        jac = torch.cat([sel_a * ca.unsqueeze(-2), -sel_a * sa.unsqueeze(-2), sel_l.expand(*q.shape[:-1], -1, -1)], -1)
         return x, jac
 
     def _run(self, layers: nn.ModuleList, x: torch.Tensor, jac: torch.Tensor | None):
-        """Forward an MLP; with ``jac = dx/dq`` also return ``d out / dq`` (forward-mode, layer by layer)."""
-        act, dact = _ACTIVATIONS[self.activation]
-        for layer in layers[:-1]:
-            z = layer(x)
-            x = act(z)
-            if jac is not None:
-                jac = dact(z).unsqueeze(-1) * (layer.weight @ jac)
-        out = layers[-1](x)
-        return out, (None if jac is None else layers[-1].weight @ jac)
+        """Forward an MLP; with ``jac = dx/dq`` (``[*B, n, F]``) also return ``d out / dq`` (forward mode).
 
-    def _factor(self, q: torch.Tensor, with_jacobian: bool):
-        """Lower-triangular ``R(q)`` (and ``dR/dq`` of shape ``[*B, n, n, n]``, derivative index last)."""
+        Values and Jacobian rows go through each weight matrix in one matmul: ``[x; J] W^T``.
+        """
+        act, dact = _ACTIVATIONS[self.activation]
+        if jac is None:
+            for layer in layers[:-1]:
+                x = act(layer(x))
+            return layers[-1](x), None
+        stacked = torch.cat([x.unsqueeze(-2), jac], -2)  # [*B, 1 + n, F]
+        for layer in layers[:-1]:
+            y = stacked @ layer.weight.T
+            z = y[..., 0, :] + layer.bias
+            stacked = torch.cat([act(z).unsqueeze(-2), y[..., 1:, :] * dact(z).unsqueeze(-2)], -2)
+        last = layers[-1]
+        y = stacked @ last.weight.T
+        return y[..., 0, :] + last.bias, y[..., 1:, :]
+
+    def _factor(self, x: torch.Tensor, jx: torch.Tensor | None):
+        """Lower-triangular ``R`` and, with ``jx``, ``dR/dq`` as ``[*B, n (derivative), n, n]``."""
         n = self.n_dof
-        x, jx = self._features(q, with_jacobian)
         raw, jraw = self._run(self.mass_net, x, jx)
         diag = raw[..., :n] + self.diagonal_shift
         packed = torch.cat([F.softplus(diag) + self.diagonal_min, raw[..., n:]], -1)
         R = (packed @ self._scatter).unflatten(-1, (n, n))
-        if not with_jacobian:
+        if jraw is None:
             return R, None
-        jpacked = torch.cat([torch.sigmoid(diag).unsqueeze(-1) * jraw[..., :n, :], jraw[..., n:, :]], -2)
-        dR = (jpacked.transpose(-1, -2) @ self._scatter).unflatten(-1, (n, n)).movedim(-3, -1)
-        return R, dR
+        jpacked = torch.cat([jraw[..., :n] * torch.sigmoid(diag).unsqueeze(-2), jraw[..., n:]], -1)
+        return R, (jpacked @ self._scatter).unflatten(-1, (n, n))
 
     # --------------------------------------------------------- public terms
     def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
         r""":math:`\hat D(q) = \hat R \hat R^\top + \epsilon I` (eq. 13), ``[*B, n, n]``."""
-        R, _ = self._factor(q, with_jacobian=False)
+        R, _ = self._factor(self._features(q, False)[0], None)
         return R @ R.transpose(-1, -2) + self.epsilon * torch.eye(self.n_dof, dtype=q.dtype, device=q.device)
 
     def potential(self, q: torch.Tensor) -> torch.Tensor:
@@ -163,15 +172,18 @@ class DeLaN(LagrangianSystem):
         \dot q_k`, which is eq. (14) since :math:`\partial^3 \hat L / \partial q_k \partial \dot q_i \partial \dot q_j
         = \partial_{q_k} \hat D_{ij}`; :math:`G = \partial \hat P / \partial q` (eq. 15).
         """
-        R, dR = self._factor(q, with_jacobian=True)
-        D = R @ R.transpose(-1, -2) + self.epsilon * torch.eye(self.n_dof, dtype=q.dtype, device=q.device)
-        RdRt = torch.einsum("...ijk,...lj->...ilk", dR, R)
-        dD = RdRt + RdRt.transpose(-2, -3)  # dD[..., i, j, k] = d D_ij / d q_k
-        dD_qdot = dD @ qdot.unsqueeze(-1).unsqueeze(-3)  # [..., i, j, 1]: sum_k dD_ijk qdot_k
-        C = 0.5 * (dD_qdot.squeeze(-1) + (dD.transpose(-1, -2) @ qdot.unsqueeze(-1).unsqueeze(-3)).squeeze(-1)
-                   - torch.einsum("...jki,...k->...ij", dD, qdot))
-        _, jP = self._run(self.potential_net, *self._features(q, True))
-        return D, C, jP.squeeze(-2)
+        n = self.n_dof
+        x, jx = self._features(q, True)
+        R, dR = self._factor(x, jx)
+        Rt = R.transpose(-1, -2)
+        D = R @ Rt + self.epsilon * torch.eye(n, dtype=q.dtype, device=q.device)
+        dR_Rt = dR @ Rt.unsqueeze(-3)
+        dD = dR_Rt + dR_Rt.transpose(-1, -2)  # dD[..., k, i, j] = d D_ij / d q_k
+        D_dot = (qdot.unsqueeze(-2) @ dD.flatten(-2)).unflatten(-1, (n, n)).squeeze(-3)  # sum_k qdot_k dD_k
+        M = (dD @ qdot.unsqueeze(-1).unsqueeze(-3)).squeeze(-1)  # M[..., a, c] = (dD_a qdot)_c
+        C = 0.5 * (D_dot + M.transpose(-1, -2) - M)
+        _, jP = self._run(self.potential_net, x, jx)
+        return D, C, jP.squeeze(-1)
 
     def inverse_dynamics(self, q, qdot, qddot, method: str = "structured") -> torch.Tensor:
         r"""The generalised force :math:`\hat u` that produces ``qddot`` at ``(q, qdot)`` (eq. 11).

@@ -11,6 +11,6 @@ from llearn_torchrl.trainers.factories import (
 from llearn_torchrl.trainers.llearn import LLearningTrainer
 
 __all__ = [
-    "LLearningTrainer", "make_collector", "make_controller", "make_logger", "make_model", "make_noise",
+    "LLearningTrainer", "make_collector", "make_controller", "make_logger", "make_lr_scheduler", "make_model", "make_noise",
     "make_optimizer", "make_replay_buffer",
 ]

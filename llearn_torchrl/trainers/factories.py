@@ -1,6 +1,7 @@
 """Factories that build L-Learning's components from plain arguments (used by ``train.py`` and by users)."""
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -28,9 +29,12 @@ def make_controller(
     )
 
 
-def make_model(n_dof: int, *, hidden_sizes: Sequence[int] = (64, 64), activation: str = "softplus",
-               angular: bool | Sequence[bool] = True, epsilon: float = 1e-3) -> DeLaN:
-    return DeLaN(n_dof, hidden_sizes=hidden_sizes, activation=activation, angular=angular, epsilon=epsilon)
+def make_model(n_dof: int, *, hidden_sizes: Sequence[int] = (64, 64), activation: str = "tanh",
+               angular: bool | Sequence[bool] = True, epsilon: float = 1e-3, diagonal_shift: float = 1.0,
+               diagonal_min: float = 0.1) -> DeLaN:
+    """A :class:`DeLaN` with the defaults that train reliably on the arm (see ``configs/algo/llearn.yaml``)."""
+    return DeLaN(n_dof, hidden_sizes=hidden_sizes, activation=activation, angular=angular, epsilon=epsilon,
+                 diagonal_shift=diagonal_shift, diagonal_min=diagonal_min)
 
 
 def make_noise(env: EnvBase, *, sigma_init, total_frames: int, frames_per_batch: int) -> AnnealedGaussianNoise:
@@ -70,6 +74,27 @@ def make_replay_buffer(size: int, batch_size: int) -> TensorDictReplayBuffer:
 
 def make_optimizer(model: torch.nn.Module, *, lr: float, weight_decay: float = 0.0) -> torch.optim.Optimizer:
     return torch.optim.Adam(model.parameters(), lr=lr, weight_decay=weight_decay)
+
+
+def make_lr_scheduler(optimizer: torch.optim.Optimizer, *, total_updates: int, warmup_updates: int = 0,
+                      final_fraction: float = 1.0) -> torch.optim.lr_scheduler.LambdaLR:
+    """Linear warm-up over ``warmup_updates``, then a cosine from the base rate down to ``final_fraction`` of it.
+
+    The warm-up keeps the first large-error updates from collapsing the mass matrix (``R -> 0`` is a saddle of
+    ``D = R R^T``); ``final_fraction=1`` keeps the rate constant after the warm-up.
+    """
+    if not 0 < final_fraction <= 1 or warmup_updates < 0:
+        raise ValueError(f"lr schedule: expected 0 < final_fraction <= 1 and warmup_updates >= 0, got "
+                         f"{final_fraction}, {warmup_updates}.")
+    total = max(int(total_updates), 1)
+
+    def factor(step: int) -> float:
+        if step < warmup_updates:
+            return (step + 1) / warmup_updates
+        progress = min((step - warmup_updates) / max(total - warmup_updates, 1), 1.0)
+        return final_fraction + (1 - final_fraction) * 0.5 * (1 + math.cos(math.pi * progress))
+
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
 
 
 def make_logger(kind: str, out_dir, exp_name: str, **kwargs):

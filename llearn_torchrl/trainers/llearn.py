@@ -57,6 +57,7 @@ class LLearningTrainer:
         progress: show a progress bar.
         on_iteration: called as ``on_iteration(trainer, record)`` after each iteration (checkpointing, custom logs).
         noise: the exploration module inside the collector's policy; its schedule is saved by :meth:`state_dict`.
+        lr_scheduler: stepped after every gradient step (e.g. :func:`~llearn_torchrl.trainers.make_lr_scheduler`).
 
     A run interrupted between iterations continues from :meth:`state_dict`: build the same components with a
     collector for the remaining frames (``total - trainer.frames``), call :meth:`load_state_dict`, then
@@ -79,6 +80,7 @@ class LLearningTrainer:
         progress: bool = True,
         on_iteration: Callable[[LLearningTrainer, dict], None] | None = None,
         noise: torch.nn.Module | None = None,
+        lr_scheduler: torch.optim.lr_scheduler.LRScheduler | None = None,
     ) -> None:
         if updates_per_iteration < 0:
             raise ValueError(f"updates_per_iteration: expected >= 0, got {updates_per_iteration}.")
@@ -86,6 +88,7 @@ class LLearningTrainer:
         self.replay_buffer, self.controller, self.eval_env = replay_buffer, controller, eval_env
         self.updates_per_iteration, self.e_min, self.grad_clip = int(updates_per_iteration), float(e_min), grad_clip
         self.logger, self.progress, self.on_iteration, self.noise = logger, progress, on_iteration, noise
+        self.lr_scheduler = lr_scheduler
         self.timer = Timer()
         self.iteration = 0
         self.frames = 0
@@ -100,6 +103,7 @@ class LLearningTrainer:
         return {
             "model": self.controller.model.state_dict(), "optimizer": self.optimizer.state_dict(),
             "noise": None if self.noise is None else self.noise.state_dict(),
+            "lr_scheduler": None if self.lr_scheduler is None else self.lr_scheduler.state_dict(),
             "replay_buffer": self.replay_buffer.state_dict(), "iteration": self.iteration, "frames": self.frames,
             "diverged_transitions": self.diverged_transitions, "best": self.best, "best_state": self.best_state,
             "history": self.history, "timer": dict(self.timer.totals), "torch_rng": torch.get_rng_state(),
@@ -110,6 +114,8 @@ class LLearningTrainer:
         self.optimizer.load_state_dict(state["optimizer"])
         if self.noise is not None and state["noise"] is not None:
             self.noise.load_state_dict(state["noise"])
+        if self.lr_scheduler is not None and state["lr_scheduler"] is not None:
+            self.lr_scheduler.load_state_dict(state["lr_scheduler"])
         self.replay_buffer.load_state_dict(state["replay_buffer"])
         self.iteration, self.frames = state["iteration"], state["frames"]
         self.diverged_transitions, self.best = state["diverged_transitions"], state["best"]
@@ -141,6 +147,8 @@ class LLearningTrainer:
             if self.grad_clip is not None:
                 torch.nn.utils.clip_grad_norm_(self.loss_module.parameters(), self.grad_clip)
             self.optimizer.step()
+            if self.lr_scheduler is not None:
+                self.lr_scheduler.step()
             losses.append(loss.detach())
             rmses.append(out["force_rmse"])
         if not losses:

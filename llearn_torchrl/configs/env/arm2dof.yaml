@@ -15,7 +15,7 @@ collector:
 controller:            # eq. (19); stable at 48 Hz with these gains (larger H is not)
   Lambda: 20.0
   H: 5.0
-  A: null              # integral compensation gain A of eq. (17); null = off
+  A: 0.01              # integral compensation gain A of eq. (17) (d_hat' = -alpha d_hat + A^-1 s); null = off
   alpha: [5.0, 0.1, 1.0]  # leakage alpha(t) = a_end + (a_0 - a_end) exp(-t / tau): [a_0, a_end, tau]
 
 noise:

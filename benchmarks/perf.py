@@ -1,0 +1,134 @@
+"""Issue 6: the three hot paths, each variant against its baseline variant, measured in the same run.
+
+    python benchmarks/perf.py            # full table, written to docs/results.md
+    python benchmarks/perf.py --quick    # fewer repeats, no torch.compile variants
+
+Rows: path, variant, batch, median time per call, throughput, ratio to the path's baseline variant (>1 = faster).
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+from _report import command, machine, stamp, write_section
+from tensordict import TensorDict
+
+from llearn_torchrl.envs import Arm2DOFEnv, TwoLinkArm
+from llearn_torchrl.models import DeLaN
+from llearn_torchrl.modules import LyapunovController
+from llearn_torchrl.objectives import DeLaNLoss
+
+
+def median_time(fn, repeats: int, warmup: int = 3) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def _transitions(batch: int) -> TensorDict:
+    env = Arm2DOFEnv("sine", batch_size=batch)
+    td = env.reset()
+    td["action"] = torch.randn(batch, 2) * 5
+    out = env.step(td)
+    return out.select("q", "qdot", "action", ("next", "q"), ("next", "qdot"))
+
+
+def bench_loss(batches, repeats, compile_variants):
+    rows = []
+    for batch in batches:
+        data = _transitions(batch)
+        base = None
+        variants = [("hessian (eq. 11, torch.func)", "hessian", False), ("structured", "structured", False)]
+        if compile_variants:
+            variants += [("hessian + torch.compile", "hessian", True), ("structured + torch.compile", "structured", True)]
+        for name, method, compiled in variants:
+            model = DeLaN(2)
+            loss = DeLaNLoss(model, control_dt=1 / 48, method=method)
+            opt = torch.optim.Adam(model.parameters(), lr=1e-4)
+            forward = torch.compile(loss) if compiled else loss
+
+            def step():
+                out = forward(data)["loss_delan"]
+                opt.zero_grad(set_to_none=True)
+                out.backward()
+                opt.step()
+
+            try:
+                t = median_time(step, repeats, warmup=5 if compiled else 3)
+            except Exception as err:  # a compile failure is reported, not fatal
+                rows.append(("DeLaN loss fwd+bwd+Adam", name, batch, float("nan"), f"failed: {type(err).__name__}", ""))
+                continue
+            base = base or t
+            rows.append(("DeLaN loss fwd+bwd+Adam", name, batch, t, f"{batch / t:,.0f} samples/s", f"{base / t:.2f}x"))
+    return rows
+
+
+def bench_controller(repeats):
+    rows = []
+    for batch in (1, 1024):
+        env = Arm2DOFEnv("sine", batch_size=() if batch == 1 else batch)
+        td = env.reset()
+        model = DeLaN(2)
+        for p in model.parameters():
+            p.requires_grad_(False)
+        ctrl = LyapunovController(model, 20.0, 5.0, action_low=-30, action_high=30)
+        keys = [td[k] for k in ("q", "qdot", "q_ref", "qdot_ref", "qddot_ref")]
+        base = None
+        for name, fn in [
+            ("TensorDict module (learned model)", lambda: ctrl(td)),
+            ("control() on tensors (learned model)", lambda: ctrl.control(*keys)),
+        ]:
+            with torch.no_grad():
+                t = median_time(fn, repeats)
+            base = base or t
+            rows.append(("controller step", name, batch, t, f"{1 / t:,.0f} steps/s", f"{base / t:.2f}x"))
+    return rows
+
+
+def bench_collection(repeats):
+    rows = []
+    base = None
+    for batch in (1, 64, 1024):
+        env = Arm2DOFEnv("sine", batch_size=() if batch == 1 else batch)
+        ctrl = LyapunovController(TwoLinkArm(), 20.0, 5.0, action_low=-30, action_high=30)
+        steps = 48
+        with torch.no_grad():
+            t = median_time(lambda: env.rollout(steps, ctrl, break_when_any_done=False), max(repeats // 10, 2), warmup=1)
+        per_step = t / steps
+        rate = batch / per_step
+        base = base or rate
+        rows.append(("arm collection (controller in loop)", "batched env", batch, per_step, f"{rate:,.0f} control steps/s",
+                     f"{rate / base:.1f}x"))
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--no-write", action="store_true")
+    args = parser.parse_args()
+    repeats = 10 if args.quick else 50
+    rows = bench_loss([512] if args.quick else [512, 4096], repeats, compile_variants=not args.quick)
+    rows += bench_controller(repeats * 4)
+    rows += bench_collection(repeats)
+    lines = [
+        "## Hot paths (issue 6)", "",
+        f"Command: `{command()}` — {stamp()} — {machine()}.", "",
+        "| path | variant | batch | median time | throughput | ratio to baseline |", "|---|---|---|---|---|---|",
+    ]
+    for path, variant, batch, t, thr, ratio in rows:
+        lines.append(f"| {path} | {variant} | {batch} | {t * 1e3:.3f} ms | {thr} | {ratio} |")
+    print("\n".join(lines))
+    if not args.no_write:
+        write_section("perf", "\n".join(lines), {"rows": rows})
+
+
+if __name__ == "__main__":
+    main()

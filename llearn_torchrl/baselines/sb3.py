@@ -1,0 +1,108 @@
+"""The Stable-Baselines3 SAC and TD3 the paper used, on the Gymnasium registrations of the same tracking envs.
+
+SB3 trains on ``gymnasium.make("llearn_torchrl/Arm2DOF-v0" | "llearn_torchrl/Crazyflie-v0", trajectory=...)``
+(observation = the env's ``observation`` vector, action = generalised force scaled to ``[-1, 1]``, reward = the env's
+tracking reward); the trained policy is then wrapped as a tensordict policy, :class:`SB3Policy`, and scored by the
+same :func:`~llearn_torchrl.evaluation.evaluate_tracking` on the same ``[-1, 1]`` view (:func:`rl_env`) as the
+TorchRL agents. No tensorboard: SB3 logs CSV under the run directory when asked to.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+import llearn_torchrl.envs.gym  # noqa: F401  (registers the Gymnasium ids)
+from llearn_torchrl.baselines.common import BaselineRun, rl_env
+from llearn_torchrl.envs.registry import make_env
+
+GYM_IDS = {"arm2dof": "llearn_torchrl/Arm2DOF-v0", "crazyflie": "llearn_torchrl/Crazyflie-v0"}
+
+
+class SB3Policy(TensorDictModuleBase):
+    """A Stable-Baselines3 model as a tensordict policy: reads ``observation``, writes ``action`` (in ``[-1, 1]``).
+
+    Deterministic (``model.predict(..., deterministic=True)``) and batched; act on :func:`rl_env` views of the
+    tracking envs, whose action scaling is the Gymnasium registrations' one.
+
+    Examples:
+        >>> import gymnasium as gym
+        >>> from stable_baselines3 import TD3
+        >>> from llearn_torchrl.envs import Arm2DOFEnv
+        >>> model = TD3("MlpPolicy", gym.make("llearn_torchrl/Arm2DOF-v0", trajectory="quintic"),
+        ...             policy_kwargs={"net_arch": [8]}, device="cpu")
+        >>> env = rl_env(Arm2DOFEnv("quintic"))
+        >>> env.rollout(3, SB3Policy(model))["action"].shape
+        torch.Size([3, 2])
+    """
+
+    def __init__(self, model) -> None:
+        super().__init__()
+        self.model = model
+        self.in_keys, self.out_keys = ["observation"], ["action"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get("observation")
+        flat = obs.reshape(-1, obs.shape[-1]).detach().cpu().numpy().astype(np.float32)
+        action, _ = self.model.predict(flat, deterministic=True)
+        tensordict.set("action", torch.as_tensor(action, dtype=obs.dtype).reshape(*obs.shape[:-1], -1))
+        return tensordict
+
+
+def _algorithm(algo: str):
+    from stable_baselines3 import SAC, TD3
+
+    classes = {"sac": SAC, "td3": TD3}
+    if algo not in classes:
+        raise ValueError(f"train_sb3: expected algo 'sac' or 'td3', got {algo!r}.")
+    return classes[algo]
+
+
+def train_sb3(algo: str, *, env_name: str, trajectory: str, env_kwargs: dict | None = None, seed: int = 0,
+              total_frames: int, net_arch: list[int] | None = None, action_noise_sigma: float | None = None,
+              log_dir: str | Path | None = None, progress: bool = False, **sb3_kwargs) -> BaselineRun:
+    """Train SB3's ``SAC`` or ``TD3`` (``MlpPolicy``) for ``total_frames`` steps; see ``configs/algo/sb3_*.yaml``.
+
+    Args:
+        algo: ``"sac"`` or ``"td3"``.
+        env_name, trajectory, env_kwargs: the tracking env, as for :func:`~llearn_torchrl.envs.registry.make_env`.
+        seed: SB3's seed (networks, replay sampling, exploration).
+        total_frames: the sample budget (control steps).
+        net_arch: hidden sizes of actor and critics; ``None`` keeps SB3's default (SAC 256-256, TD3 400-300).
+        action_noise_sigma: std of Gaussian exploration noise on the ``[-1, 1]`` action (``NormalActionNoise``);
+            ``None`` means none (SB3's default; TD3 then explores only by its random warm-up).
+        log_dir: write SB3's CSV log and the model (``<algo>.zip``, loadable with ``SAC.load``) there.
+        progress: SB3's progress bar (needs ``tqdm`` and ``rich``).
+        **sb3_kwargs: forwarded to the SB3 constructor (``learning_rate``, ``learning_starts``, ``batch_size``, ...).
+    """
+    cls = _algorithm(algo)
+    if env_name not in GYM_IDS:
+        raise ValueError(f"train_sb3: no Gymnasium registration for env {env_name!r}: expected one of {sorted(GYM_IDS)}.")
+    env_kwargs = env_kwargs or {}
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    train_env = gym.make(GYM_IDS[env_name], trajectory=trajectory, **env_kwargs)
+    n = train_env.action_space.shape[0]
+    noise = None if action_noise_sigma is None else NormalActionNoise(np.zeros(n), action_noise_sigma * np.ones(n))
+    model = cls("MlpPolicy", train_env, action_noise=noise, seed=seed, device="cpu", verbose=0,
+                policy_kwargs=None if net_arch is None else {"net_arch": list(net_arch)}, **sb3_kwargs)
+    if log_dir is not None:
+        from stable_baselines3.common.logger import configure
+
+        model.set_logger(configure(str(Path(log_dir) / "sb3"), ["csv"]))
+    start = time.perf_counter()
+    model.learn(total_timesteps=int(total_frames), progress_bar=progress)
+    train_time = time.perf_counter() - start
+    if log_dir is not None:
+        model.save(Path(log_dir) / f"{algo}.zip")
+    train_env.close()
+    eval_env = rl_env(make_env(env_name, trajectory, batch_size=(), **env_kwargs))
+    summary = {"samples": int(model.num_timesteps), "train_time_s": train_time}
+    state = {"sb3_class": cls.__name__, "sb3_policy": model.policy.state_dict(),
+             "sb3_kwargs": {**sb3_kwargs, "net_arch": net_arch, "action_noise_sigma": action_noise_sigma}}
+    return BaselineRun(policy=SB3Policy(model), eval_env=eval_env, summary=summary, state=state)

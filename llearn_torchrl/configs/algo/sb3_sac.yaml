@@ -1,0 +1,15 @@
+# Stable-Baselines3 SAC (the paper's implementation) on the Gymnasium registration of the env (llearn_torchrl/
+# Arm2DOF-v0, llearn_torchrl/Crazyflie-v0): one system, action in [-1, 1], the env's reward. SB3 defaults unless
+# noted. The sample budget is collector.total_frames (env group); env.num_envs does not apply. SB3 writes its CSV
+# log under <run dir>/sb3/ and the model as <run dir>/sac.zip (SAC.load).
+name: sb3_sac
+net_arch: null           # hidden sizes of actor and critics; null = SB3's default (256, 256)
+action_noise_sigma: null # extra Gaussian action noise std in [-1, 1] units; null = none (SB3's default for SAC)
+learning_rate: 3.0e-4    # SB3 default
+learning_starts: 100     # random steps before learning (SB3 default)
+batch_size: 256          # SB3 default
+buffer_size: 1000000     # SB3 default
+tau: 0.005               # SB3 default
+gamma: 0.99              # SB3 default
+train_freq: 1            # env steps between updates (SB3 default)
+gradient_steps: 1        # updates per train_freq (SB3 default)

@@ -1,0 +1,123 @@
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from llearn_torchrl.baselines import PIDPolicy, evaluate_pid, make_pid, pid_costs, train_pid, tune_pid
+from llearn_torchrl.envs import Arm2DOFEnv, arm_trajectory
+
+ROOT = Path(__file__).resolve().parents[1]
+BASE = ["env.trajectory=quintic", "progress=false", "threads=1"]
+TINY = {
+    "pid": ["algo.popsize=1", "algo.maxiter=0"],  # the initial population only: 6 arms, one batched rollout
+    "sac": ["collector.total_frames=96", "algo.frames_per_batch=48", "algo.init_random_frames=48", "algo.batch_size=32",
+            "algo.hidden_sizes=[32,32]"],
+    "sb3": ["collector.total_frames=96", "algo.learning_starts=48", "algo.batch_size=32", "algo.net_arch=[32,32]"],
+}
+TINY["td3"], TINY["sb3_sac"], TINY["sb3_td3"] = TINY["sac"], TINY["sb3"], TINY["sb3"]
+
+
+def _train(tmp_path, *overrides):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "WANDB_SILENT": "true", "WANDB_MODE": "offline"}
+    cmd = [sys.executable, "-m", "llearn_torchrl.train", *overrides, f"hydra.run.dir={tmp_path}"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path.parent, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads((tmp_path / "eval.json").read_text())
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    # the batched rollouts are many tiny ops: on a shared 2-core machine a second thread only contends
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+def _short_arm(batch_size=(), duration=1.0):
+    return Arm2DOFEnv(arm_trajectory("quintic", move_time=min(0.5, duration), duration=duration), batch_size=batch_size)
+
+
+@pytest.mark.parametrize("algo", ["pid", "sac", "td3", "sb3_sac", "sb3_td3"])
+def test_tiny_baseline_run_writes_the_common_outputs(tmp_path, algo):
+    result = _train(tmp_path, "+env=arm2dof", f"algo={algo}", "logger=csv" if algo == "sac" else "logger=none",
+                    *BASE, *TINY[algo])
+    assert {"env", "trajectory", "algo", "seed", "samples", "rmse", "itae", "train_time_s"} <= result.keys()
+    assert result["algo"] == algo and result["trajectory"] == "quintic" and result["train_time_s"] > 0
+    assert (tmp_path / "tracking.png").stat().st_size > 10_000
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert state["algo"] == algo and state["eval"]["rmse"] == result["rmse"]
+    if algo == "pid":
+        # the saved gains reproduce the reported figures; samples count the steps the search simulated
+        assert result["samples"] == result["de"]["nfev"] * 480
+        metrics, _, _ = evaluate_pid(Arm2DOFEnv("quintic"), **state["baseline"]["gains"])
+        assert metrics["rmse"] == pytest.approx(result["rmse"], rel=1e-5)
+        assert metrics["rmse"] == pytest.approx(result["de"]["cost"], rel=1e-4)
+    else:
+        assert result["samples"] == 96
+    if algo == "sac":
+        assert list(tmp_path.rglob("*.csv")), "csv logger wrote nothing"
+    if algo.startswith("sb3"):
+        assert (tmp_path / f"{algo[4:]}.zip").is_file()
+
+
+def test_tiny_td3_on_the_crazyflie(tmp_path):
+    result = _train(tmp_path, "+env=crazyflie", "algo=td3", "env.trajectory=step", "env.num_envs=2", "logger=none",
+                    "plot=false", "progress=false", "threads=1", *TINY["td3"])
+    assert result["env"] == "crazyflie" and result["samples"] == 96
+
+
+def test_de_beats_hand_tuned_gains_and_matches_the_evaluation():
+    ranges = {"kp_range": [10.0, 3000.0], "ki_range": [1.0, 3000.0], "kd_range": [0.1, 100.0]}
+    tuning = tune_pid(lambda b: _short_arm(b), 2, popsize=3, maxiter=4, seed=1, **ranges)
+    hand = float(pid_costs(_short_arm(), [400.0, 200.0], [200.0, 100.0], [40.0, 15.0])[0])
+    assert tuning.cost < hand
+    assert tuning.nfev == 18 * (tuning.nit + 1) and tuning.steps == tuning.nfev * 48
+    for name, key in (("Kp", "kp_range"), ("Ki", "ki_range"), ("Kd", "kd_range")):
+        lo, hi = ranges[key]
+        assert all(lo <= g <= hi for g in getattr(tuning, name))
+    metrics, _, _ = evaluate_pid(_short_arm(), tuning.Kp, tuning.Ki, tuning.Kd)
+    assert metrics["rmse"] == pytest.approx(tuning.cost, rel=1e-4)
+
+
+def test_batched_costs_are_per_system():
+    env = _short_arm(batch_size=3)
+    costs = pid_costs(env, torch.tensor([[400.0, 200.0], [0.0, 0.0], [400.0, 200.0]]), torch.zeros(3, 2),
+                      torch.tensor([[40.0, 15.0], [0.0, 0.0], [40.0, 15.0]]))
+    assert costs[0] == pytest.approx(costs[2]) and costs[1] > 3 * costs[0]  # row 1: no control, the arm hangs
+    single = float(pid_costs(_short_arm(), [400.0, 200.0], [0.0, 0.0], [40.0, 15.0])[0])
+    assert costs[0] == pytest.approx(single, rel=1e-5)
+
+
+def test_pid_integral_resets_at_every_episode_start():
+    env = _short_arm(duration=0.25)  # 12 steps per episode
+    pid = make_pid(env, Kp=[50.0, 50.0], Ki=[500.0, 500.0], Kd=[5.0, 5.0])
+    with torch.no_grad():
+        rollout = pid.wrap_env(env).rollout(30, pid, break_when_any_done=False)
+    starts = rollout["is_init"].squeeze(-1).nonzero().flatten().tolist()
+    assert starts == [0, 12, 24]
+    e = rollout["q_ref"] - rollout["q"]
+    for k in starts:  # the integral starts again from zero: one step of e dt
+        assert torch.allclose(rollout["next", "pid_integral"][k], e[k] * env.control_dt)
+    assert torch.allclose(rollout["next", "pid_integral"][11], e[:12].sum(0) * env.control_dt, atol=1e-6)
+
+
+def test_pid_errors_say_what_was_expected():
+    env = Arm2DOFEnv("quintic")
+    pid = make_pid(env, Kp=1.0, Ki=0.0, Kd=0.0)
+    with pytest.raises(KeyError, match="wrap_env"):
+        env.rollout(2, pid)
+    with pytest.raises(ValueError, match="non-negative"):
+        PIDPolicy([-1.0, 1.0], 0.0, 0.0, control_dt=0.02)
+    with pytest.raises(ValueError, match="pass n_dof"):
+        PIDPolicy(1.0, 0.0, 0.0, control_dt=0.02)
+    with pytest.raises(ValueError, match="metric 'rmse' or 'itae'"):
+        tune_pid(lambda b: _short_arm(b), 2, kp_range=[1, 2], ki_range=[1, 2], kd_range=[1, 2], metric="mse")
+    with pytest.raises(ValueError, match="0 < low < high"):
+        tune_pid(lambda b: _short_arm(b), 2, kp_range=[0, 2], ki_range=[1, 2], kd_range=[1, 2])
+    with pytest.raises(ValueError, match="search_ranges.crazyflie"):
+        train_pid(env_name="crazyflie", trajectory="step", search_ranges={"arm2dof": {}}, progress=False)
