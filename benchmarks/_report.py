@@ -11,19 +11,22 @@ import sys
 from pathlib import Path
 
 import torch
-from hydra import compose, initialize_config_module
+from hydra import compose, initialize_config_dir
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # run from a checkout without installing
 RESULTS_MD = ROOT / "docs" / "results.md"
 RESULTS_DIR = ROOT / "benchmarks" / "results"
 
 
 def run_training(overrides: list[str], out_dir: Path) -> dict:
     """``python -m llearn_torchrl.train <overrides>`` in this process, writing into ``out_dir``."""
+    import llearn_torchrl
     from llearn_torchrl.train import run
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    with initialize_config_module("llearn_torchrl.configs", version_base="1.3"):
+    config_dir = str(Path(llearn_torchrl.__file__).parent / "configs")
+    with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
         cfg = compose("config", overrides=overrides)
     return run(cfg, out_dir)
 

@@ -57,7 +57,8 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         summary = {"samples": 0, "train_time_s": 0.0}
     else:
         algo = cfg.algo
-        model_kwargs = {**_plain(algo.model), "angular": list(angular_coordinates(env_name))}
+        model_kwargs = {**_plain(algo.model), "angular": list(angular_coordinates(env_name)),
+                         "energy_scale": cfg.env.inertia_scale}
         model = make_model(eval_env.n_dof, **model_kwargs)
         controller = make_controller(model, eval_env, **controller_kwargs)
         train_env = controller.wrap_env(make_env(env_name, trajectory, batch_size=cfg.env.num_envs, **env_kwargs))
@@ -72,7 +73,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
             collector = make_collector(train_env, controller, noise, frames_per_batch=per_batch,
                                        total_frames=frames - done)
         optimizer = make_optimizer(model, lr=algo.optim.lr, weight_decay=algo.optim.weight_decay)
-        loss = DeLaNLoss(model, control_dt=eval_env.control_dt, **_plain(algo.loss))
+        loss = DeLaNLoss(model, control_dt=eval_env.control_dt, force_scale=cfg.env.force_scale, **_plain(algo.loss))
         # train on the force actually applied (after actuator saturation), which every shipped env reports
         loss.set_keys(action=("next", "u_applied"))
         trainer = LLearningTrainer(

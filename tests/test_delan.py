@@ -5,10 +5,12 @@ from llearn_torchrl.envs import TwoLinkArm
 from llearn_torchrl.models import DeLaN
 
 
-@pytest.fixture(params=[(2, True, "softplus"), (3, [True, False, True], "tanh")], ids=["arm-like", "mixed"])
+@pytest.fixture(params=[(2, True, "softplus", {}),
+                        (3, [True, False, True], "tanh", {"diagonal_shift": 1.0, "diagonal_min": 0.1, "energy_scale": 1e-3})],
+                ids=["arm-like", "mixed-scaled"])
 def model(request):
-    n, angular, activation = request.param
-    return DeLaN(n, hidden_sizes=(16, 16), angular=angular, activation=activation).double()
+    n, angular, activation, kwargs = request.param
+    return DeLaN(n, hidden_sizes=(16, 16), angular=angular, activation=activation, **kwargs).double()
 
 
 def _states(n, batch=32):
@@ -19,7 +21,7 @@ def test_mass_matrix_symmetric_positive_definite(model):
     q, _, _ = _states(model.n_dof, 256)
     D = model.mass_matrix(q * 3)
     torch.testing.assert_close(D, D.transpose(-1, -2))
-    assert torch.linalg.eigvalsh(D).min() >= model.epsilon * (1 - 1e-9)
+    assert torch.linalg.eigvalsh(D).min() >= model.energy_scale * model.epsilon * (1 - 1e-9)
 
 
 def test_ddot_minus_two_c_is_skew_symmetric(model):
@@ -29,20 +31,20 @@ def test_ddot_minus_two_c_is_skew_symmetric(model):
     h = 1e-6
     D_dot = (model.mass_matrix(q + h * qdot) - model.mass_matrix(q - h * qdot)) / (2 * h)
     form = (x.unsqueeze(-2) @ (D_dot - 2 * C) @ x.unsqueeze(-1)).squeeze()
-    assert form.abs().max() < 1e-6
+    assert form.abs().max() < 1e-6 * model.energy_scale
 
 
 def test_structured_terms_equal_proposition_1(model):
     q, qdot, _ = _states(model.n_dof)
     for fast, ref in zip(model.terms(q, qdot), model.terms_from_lagrangian(q, qdot)):
-        torch.testing.assert_close(fast, ref, atol=1e-10, rtol=1e-10)
+        torch.testing.assert_close(fast, ref, atol=1e-10 * model.energy_scale, rtol=1e-10)
 
 
 def test_hessian_and_structured_inverse_dynamics_agree(model):
     q, qdot, qddot = _states(model.n_dof)
     u_fast = model.inverse_dynamics(q, qdot, qddot)
     u_hess = model.inverse_dynamics(q, qdot, qddot, method="hessian")
-    torch.testing.assert_close(u_fast, u_hess, atol=1e-10, rtol=1e-10)
+    torch.testing.assert_close(u_fast, u_hess, atol=1e-10 * model.energy_scale, rtol=1e-10)
     # and their parameter gradients agree too
     g_fast = torch.autograd.grad(u_fast.sum(), list(model.parameters()), allow_unused=True)
     g_hess = torch.autograd.grad(model.inverse_dynamics(q, qdot, qddot, method="hessian").sum(),

@@ -16,6 +16,12 @@ class BaselineRun:
         summary: ``samples`` and ``train_time_s`` plus per-algorithm figures (tuned gains, time per phase, ...),
             merged into ``eval.json``.
         state: what ``checkpoint.pt`` stores besides the evaluation (weights, gains, settings).
+
+    Examples:
+        >>> from llearn_torchrl.envs import Arm2DOFEnv
+        >>> run = BaselineRun(policy=None, eval_env=Arm2DOFEnv("quintic"), summary={"samples": 0, "train_time_s": 0.0})
+        >>> run.state
+        {}
     """
 
     policy: object

@@ -139,7 +139,14 @@ def make_pid(env: EnvBase, *, Kp, Ki, Kd) -> PIDPolicy:
 # ----------------------------------------------------------------------------------------------- tuning
 @dataclass
 class PIDTuning:
-    """What :func:`tune_pid` found: the gains, their cost and the search's bookkeeping."""
+    """What :func:`tune_pid` found: the gains, their cost and the search's bookkeeping.
+
+    Examples:
+        >>> t = PIDTuning(Kp=[1.0], Ki=[0.0], Kd=[0.1], cost=0.5, metric="rmse", nfev=1, nit=0, steps=10, time_s=0.0,
+        ...               ranges={}, message="")
+        >>> t.as_dict()["Kp"]
+        [1.0]
+    """
 
     Kp: list[float]
     Ki: list[float]

@@ -85,7 +85,14 @@ def make_td3_actor(env: EnvBase, *, hidden_sizes: Sequence[int] = (256, 256), ac
 @dataclass
 class OffPolicyAgent:
     """An actor-critic agent: the deployed ``actor``, the ``collector_policy`` (actor plus exploration), the loss and
-    its ``update(batch, step) -> dict`` rule (one gradient step; ``step`` counts updates from 1)."""
+    its ``update(batch, step) -> dict`` rule (one gradient step; ``step`` counts updates from 1).
+
+    Examples:
+        >>> from llearn_torchrl.envs import Arm2DOFEnv
+        >>> agent = make_td3(rl_env(Arm2DOFEnv("quintic")), hidden_sizes=[8])
+        >>> isinstance(agent, OffPolicyAgent), agent.exploration is not None
+        (True, True)
+    """
 
     actor: nn.Module
     collector_policy: nn.Module

@@ -14,6 +14,16 @@ class LagrangianSystem(torch.nn.Module):
 
     Subclasses implement :meth:`terms`. The same interface is implemented by the learned
     :class:`~llearn_torchrl.models.DeLaN`, so the controller runs on either (the true model gives the oracle).
+
+    Examples:
+        >>> import torch
+        >>> class PointMass(LagrangianSystem):
+        ...     n_dof = 1
+        ...     def terms(self, q, qdot):
+        ...         D = torch.full((*q.shape[:-1], 1, 1), 2.0)
+        ...         return D, torch.zeros_like(D), torch.zeros_like(q)
+        >>> PointMass().forward_dynamics(torch.zeros(1, 1), torch.zeros(1, 1), torch.ones(1, 1))
+        tensor([[0.5000]])
     """
 
     n_dof: int
@@ -106,6 +116,13 @@ class RigidBodyTrackingEnv(TrackingEnvBase):
 
     Besides the common keys each step reports ``qddot_true``: the simulator's own acceleration at the start of the
     step. It exists for a labelled ablation only; L-Learning trains on finite differences of the observed velocities.
+
+    Examples:
+        >>> from llearn_torchrl.envs import SineTrajectory
+        >>> ref = SineTrajectory(amplitude=[0.3, 0.2], frequency=1.0, duration=1.0)
+        >>> env = RigidBodyTrackingEnv(TwoLinkArm(), ref, action_limit=30.0, batch_size=2)
+        >>> env.horizon, env.rollout(5)["next", "qdot"].shape
+        (48, torch.Size([2, 5, 2]))
     """
 
     def __init__(

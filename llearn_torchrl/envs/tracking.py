@@ -39,6 +39,17 @@ class TrackingEnvBase(EnvBase):
         reward_weights: ``(position, velocity)`` weights of the reward's exponentials.
         max_velocity: a state with ``|qdot|`` above this (or non-finite) counts as diverged and ends the episode.
         observation_noise: ``(q, qdot)`` standard deviations of Gaussian sensor noise added to the observations.
+
+    Examples:
+        >>> import torch
+        >>> from llearn_torchrl.envs import SineTrajectory
+        >>> class Integrator(TrackingEnvBase):  # qddot = u
+        ...     def _simulate(self, u):
+        ...         self._q = self._q + self.control_dt * self._qdot
+        ...         self._qdot = self._qdot + self.control_dt * u
+        >>> env = Integrator(SineTrajectory(0.1, 1.0, duration=1.0), -1.0, 1.0, control_dt=0.1)
+        >>> env.rollout(20)["next", "truncated"].sum()
+        tensor(1)
     """
 
     batch_locked = True

@@ -23,7 +23,19 @@ def _as_vector(value: float | Sequence[float], n_dof: int, name: str) -> torch.T
 
 
 class Trajectory:
-    """Base class: a reference ``q_d(t)`` of ``n_dof`` coordinates lasting ``duration`` seconds."""
+    """Base class: a reference ``q_d(t)`` of ``n_dof`` coordinates lasting ``duration`` seconds.
+
+    Subclasses implement ``_evaluate(t)`` on float64 times of shape ``[*B, 1]``.
+
+    Examples:
+        >>> import torch
+        >>> class Ramp(Trajectory):
+        ...     n_dof, duration = 1, 2.0
+        ...     def _evaluate(self, t):
+        ...         return 0.5 * t, torch.full_like(t, 0.5), torch.zeros_like(t)
+        >>> Ramp()(torch.tensor([[1.0]]))[0]
+        tensor([[0.5000]])
+    """
 
     n_dof: int
     duration: float

@@ -48,6 +48,9 @@ class DeLaN(LagrangianSystem):
         diagonal_min: lower bound added to the diagonal of :math:`\hat R` after the softplus, so
             :math:`\hat D \succeq (\text{diagonal\_min}^2 + \epsilon) I` and :math:`\hat R = 0` (a saddle of
             :math:`\hat R \hat R^\top`) cannot be reached.
+        energy_scale: the networks work in units of this scale: :math:`\hat L = s\,(\tfrac12 \dot q^\top (\hat R
+            \hat R^\top + \epsilon I) \dot q - \hat P_{net})`. Set it to the system's typical inertia (1 for the
+            arm, ~1e-5 kg m^2 for the Crazyflie) so the networks' outputs stay of order one.
 
     Examples:
         >>> import torch
@@ -69,6 +72,7 @@ class DeLaN(LagrangianSystem):
         epsilon: float = 1e-3,
         diagonal_shift: float = 0.0,
         diagonal_min: float = 0.0,
+        energy_scale: float = 1.0,
     ) -> None:
         super().__init__()
         if n_dof < 1:
@@ -79,7 +83,10 @@ class DeLaN(LagrangianSystem):
             raise ValueError(f"DeLaN: epsilon must be > 0 to keep the mass matrix positive definite, got {epsilon}.")
         if diagonal_min < 0:
             raise ValueError(f"DeLaN: diagonal_min must be >= 0, got {diagonal_min}.")
+        if energy_scale <= 0:
+            raise ValueError(f"DeLaN: energy_scale must be > 0, got {energy_scale}.")
         self.diagonal_shift, self.diagonal_min = float(diagonal_shift), float(diagonal_min)
+        self.energy_scale = float(energy_scale)
         angular = [bool(angular)] * n_dof if isinstance(angular, bool) else [bool(a) for a in angular]
         if len(angular) != n_dof:
             raise ValueError(f"DeLaN: expected {n_dof} entries in angular, got {len(angular)}.")
@@ -154,11 +161,12 @@ class DeLaN(LagrangianSystem):
     def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
         r""":math:`\hat D(q) = \hat R \hat R^\top + \epsilon I` (eq. 13), ``[*B, n, n]``."""
         R, _ = self._factor(self._features(q, False)[0], None)
-        return R @ R.transpose(-1, -2) + self.epsilon * torch.eye(self.n_dof, dtype=q.dtype, device=q.device)
+        eye = torch.eye(self.n_dof, dtype=q.dtype, device=q.device)
+        return self.energy_scale * (R @ R.transpose(-1, -2) + self.epsilon * eye)
 
     def potential(self, q: torch.Tensor) -> torch.Tensor:
         r"""Potential energy :math:`\hat P_\xi(q)`, ``[*B]``."""
-        return self._run(self.potential_net, self._features(q, False)[0], None)[0].squeeze(-1)
+        return self.energy_scale * self._run(self.potential_net, self._features(q, False)[0], None)[0].squeeze(-1)
 
     def lagrangian(self, q: torch.Tensor, qdot: torch.Tensor) -> torch.Tensor:
         r""":math:`\hat L = \tfrac12 \dot q^\top \hat D(q) \dot q - \hat P(q)` (eq. 9), ``[*B]``."""
@@ -175,15 +183,16 @@ class DeLaN(LagrangianSystem):
         n = self.n_dof
         x, jx = self._features(q, True)
         R, dR = self._factor(x, jx)
+        scale = self.energy_scale
         Rt = R.transpose(-1, -2)
-        D = R @ Rt + self.epsilon * torch.eye(n, dtype=q.dtype, device=q.device)
-        dR_Rt = dR @ Rt.unsqueeze(-3)
+        D = scale * (R @ Rt + self.epsilon * torch.eye(n, dtype=q.dtype, device=q.device))
+        dR_Rt = scale * (dR @ Rt.unsqueeze(-3))
         dD = dR_Rt + dR_Rt.transpose(-1, -2)  # dD[..., k, i, j] = d D_ij / d q_k
         D_dot = (qdot.unsqueeze(-2) @ dD.flatten(-2)).unflatten(-1, (n, n)).squeeze(-3)  # sum_k qdot_k dD_k
         M = (dD @ qdot.unsqueeze(-1).unsqueeze(-3)).squeeze(-1)  # M[..., a, c] = (dD_a qdot)_c
         C = 0.5 * (D_dot + M.transpose(-1, -2) - M)
         _, jP = self._run(self.potential_net, x, jx)
-        return D, C, jP.squeeze(-1)
+        return D, C, scale * jP.squeeze(-1)
 
     def inverse_dynamics(self, q, qdot, qddot, method: str = "structured") -> torch.Tensor:
         r"""The generalised force :math:`\hat u` that produces ``qddot`` at ``(q, qdot)`` (eq. 11).

@@ -19,7 +19,15 @@ from llearn_torchrl.objectives.delan_loss import DeLaNLoss
 
 
 class Timer:
-    """Accumulates wall time per phase: ``with timer("collect"): ...``."""
+    """Accumulates wall time per phase: ``with timer("collect"): ...``.
+
+    Examples:
+        >>> timer = Timer()
+        >>> with timer("collect"):
+        ...     pass
+        >>> list(timer.totals)
+        ['collect']
+    """
 
     def __init__(self) -> None:
         self.totals: dict[str, float] = {}
@@ -62,6 +70,24 @@ class LLearningTrainer:
     A run interrupted between iterations continues from :meth:`state_dict`: build the same components with a
     collector for the remaining frames (``total - trainer.frames``), call :meth:`load_state_dict`, then
     :meth:`train`.
+
+    Examples:
+        >>> from llearn_torchrl import (DeLaNLoss, RigidBodyTrackingEnv, SineTrajectory, TwoLinkArm, make_collector,
+        ...     make_controller, make_model, make_noise, make_optimizer, make_replay_buffer)
+        >>> ref = SineTrajectory(amplitude=0.3, frequency=1.0, duration=0.5, n_dof=2)
+        >>> make_env = lambda b=(): RigidBodyTrackingEnv(TwoLinkArm(), ref, action_limit=30.0, batch_size=b)
+        >>> model = make_model(2, hidden_sizes=(8,))
+        >>> controller = make_controller(model, make_env(), Lambda=20.0, H=5.0)
+        >>> env = make_env(4)
+        >>> noise = make_noise(env, sigma_init=1.0, total_frames=96, frames_per_batch=48)
+        >>> trainer = LLearningTrainer(
+        ...     collector=make_collector(env, controller, noise, frames_per_batch=48, total_frames=96),
+        ...     loss_module=DeLaNLoss(model, control_dt=1 / 48), optimizer=make_optimizer(model, lr=1e-3),
+        ...     replay_buffer=make_replay_buffer(96, 32), controller=controller, eval_env=make_env(),
+        ...     updates_per_iteration=2, progress=False)
+        >>> summary = trainer.train()
+        >>> summary["samples"], summary["iterations"]
+        (96, 2)
     """
 
     def __init__(

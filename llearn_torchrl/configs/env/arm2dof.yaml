@@ -4,6 +4,8 @@ env:
   name: arm2dof
   trajectory: sine     # sine | quintic
   num_envs: 8          # arms simulated side by side during collection (one batched env)
+  inertia_scale: 1.0   # typical inertia, kg m^2: DeLaN's energy unit (its networks then output O(1) numbers)
+  force_scale: 1.0     # typical generalised force, N m: the unit of DeLaNLoss's force error
   kwargs:              # forwarded to Arm2DOFEnv
     torque_limit: 30.0 # N m per joint
     payload: 0.0       # kg at the tip of link 2 (robustness studies)

@@ -4,6 +4,8 @@ env:
   name: crazyflie
   trajectory: step       # step | sine
   num_envs: 4            # drones simulated side by side during collection (one PyBullet client each)
+  inertia_scale: 1.0e-5  # typical inertia, kg m^2: DeLaN's energy unit (its networks then output O(1) numbers)
+  force_scale: 1.0e-3    # typical generalised force, N m: the unit of DeLaNLoss's force error
   kwargs:                # forwarded to CrazyflieEnv
     tilt_compensation: true  # hover thrust / (cos roll cos pitch), capped at 2x
     start_height: 10.0       # m; no ground plane, the drone cannot reach the ground in 10 s
