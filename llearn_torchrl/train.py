@@ -192,6 +192,10 @@ def main(cfg: DictConfig) -> dict:
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
         result = run(cfg, out_dir)
+    except FloatingPointError as err:  # a NaN loss or a diverged model: stop, keep the last good state
+        last = out_dir / STATE_FILE
+        kept = f" The last good state is {last} (resume=true continues from it)." if last.exists() else ""
+        sys.exit(f"Training stopped: {err}{kept}")
     except (ValueError, FileNotFoundError) as err:
         sys.exit(f"Invalid configuration: {err}")
     except KeyboardInterrupt:

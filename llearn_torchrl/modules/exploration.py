@@ -48,10 +48,12 @@ class AnnealedGaussianNoise(TensorDictModuleBase):
         action_key: str = "action",
     ) -> None:
         super().__init__()
-        if frames_per_batch <= 0 or total_frames < frames_per_batch:
+        if frames_per_batch <= 0:
+            raise ValueError(f"AnnealedGaussianNoise: frames_per_batch must be positive, got {frames_per_batch}.")
+        if total_frames < frames_per_batch:
             raise ValueError(
-                f"AnnealedGaussianNoise: expected 0 < frames_per_batch <= total_frames, got frames_per_batch="
-                f"{frames_per_batch}, total_frames={total_frames}."
+                f"the sample budget (total_frames={total_frames}) is smaller than one collection batch "
+                f"(frames_per_batch={frames_per_batch}); raise the budget or lower frames_per_batch."
             )
         sigma = torch.as_tensor(sigma_init, dtype=torch.float32)
         if (sigma < 0).any() or not torch.isfinite(sigma).all():

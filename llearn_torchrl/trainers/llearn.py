@@ -165,7 +165,7 @@ class LLearningTrainer:
             loss = out["loss_delan"]
             if not torch.isfinite(loss):
                 raise FloatingPointError(
-                    f"DeLaN loss became {float(loss)} at iteration {self.iteration}; training stopped. The best "
+                    f"DeLaN loss became {float(loss.detach())} at iteration {self.iteration}; training stopped. The best "
                     "model so far is kept; lower the learning rate or enable grad_clip."
                 )
             self.optimizer.zero_grad(set_to_none=True)

@@ -1,0 +1,122 @@
+"""Bad input, diverging simulations and NaN losses: each fails loudly or is handled, never silently."""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from llearn_torchrl import (
+    DeLaN,
+    DeLaNLoss,
+    LLearningTrainer,
+    LyapunovController,
+    make_collector,
+    make_controller,
+    make_noise,
+    make_optimizer,
+    make_replay_buffer,
+)
+from llearn_torchrl.checkpoint import load_controller, save_atomic
+from llearn_torchrl.envs import Arm2DOFEnv, TwoLinkArm
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _entry(tmp_path, *overrides):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    cmd = [sys.executable, "-m", "llearn_torchrl.train", "+env=arm2dof", "logger=none", "progress=false",
+           f"hydra.run.dir={tmp_path}", *overrides]
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["controller.H=-1.0"], "positive definite"),
+    (["collector.total_frames=100", "collector.frames_per_batch=200"], "smaller than one collection batch"),
+    (["env.trajectory=zigzag"], "Unknown trajectory 'zigzag'"),
+    (["noise.sigma_init=-1.0"], "sigma_init must be finite and >= 0"),
+])
+def test_invalid_configuration_stops_before_any_work(tmp_path, overrides, message):
+    proc = _entry(tmp_path, *overrides)
+    assert proc.returncode != 0
+    assert "Invalid configuration" in proc.stderr and message in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "state.pt").exists()
+
+
+def test_unknown_env_is_named(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, "-m", "llearn_torchrl.train", "+env=moonlander", f"hydra.run.dir={tmp_path}"],
+                          capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode != 0 and "moonlander" in proc.stderr
+
+
+def test_checkpoint_with_another_model_shape_is_rejected(tmp_path):
+    model = DeLaN(2, hidden_sizes=(8,))
+    controller = LyapunovController(model, 20.0, 5.0)
+    path = tmp_path / "checkpoint.pt"
+    save_atomic({"format_version": 1, "env": "arm2dof", "trajectory": "sine", "algo": "llearn", "n_dof": 2,
+                 "model_kwargs": {"hidden_sizes": [16]}, "model_state": model.state_dict(),
+                 "controller_kwargs": {"Lambda": 20.0, "H": 5.0}}, path)
+    with pytest.raises(ValueError, match="does not match its model shape"):
+        load_controller(path)
+    assert controller is not None
+
+
+def test_controller_refuses_to_emit_nan():
+    model = DeLaN(2)
+    with torch.no_grad():
+        model.potential_net[0].weight.fill_(float("nan"))
+    controller = LyapunovController(model, 20.0, 5.0, action_low=-30.0, action_high=30.0)
+    with pytest.raises(FloatingPointError, match="non-finite force"):
+        controller(Arm2DOFEnv("quintic").reset())
+
+
+def _trainer(env, model, total=192, per_batch=96, **kwargs):
+    controller = make_controller(model, env, Lambda=20.0, H=5.0)
+    noise = make_noise(env, sigma_init=kwargs.pop("sigma", 30.0), total_frames=total, frames_per_batch=per_batch)
+    return LLearningTrainer(
+        collector=make_collector(env, controller, noise, frames_per_batch=per_batch, total_frames=total),
+        loss_module=DeLaNLoss(model, control_dt=1 / 48), optimizer=make_optimizer(model, lr=1e-3),
+        replay_buffer=make_replay_buffer(total, 32), controller=controller,
+        eval_env=Arm2DOFEnv("quintic"), progress=False, **kwargs,
+    )
+
+
+def test_diverging_episodes_are_dropped_counted_and_training_goes_on():
+    env = Arm2DOFEnv("quintic", batch_size=8, max_velocity=2.0)  # big exploratory torques exceed 2 rad/s quickly
+    trainer = _trainer(env, DeLaN(2, hidden_sizes=(8,)), updates_per_iteration=2)
+    summary = trainer.train()
+    assert summary["diverged_transitions"] > 0
+    assert summary["samples"] == 192
+    assert summary["transitions_stored"] + summary["diverged_transitions"] == 192
+
+
+def test_nan_loss_stops_training_and_keeps_the_last_good_state():
+    saved = []
+    trainer = _trainer(Arm2DOFEnv("quintic", batch_size=8), DeLaN(2, hidden_sizes=(8,)), total=288,
+                       updates_per_iteration=2, sigma=1.0,
+                       on_iteration=lambda t, record: saved.append(t.state_dict()))
+    original = trainer.loss_module.forward
+
+    def poisoned(td):
+        out = original(td)
+        if trainer.iteration >= 2:
+            out["loss_delan"] = out["loss_delan"] * float("nan")
+        return out
+
+    trainer.loss_module.forward = poisoned
+    with pytest.raises(FloatingPointError, match="iteration 2"):
+        trainer.train()
+    assert len(saved) == 1 and saved[0]["iteration"] == 1
+    assert all(torch.isfinite(v).all() for v in saved[0]["model"].values())
+
+
+def test_true_model_unaffected_by_observation_noise_bounds():
+    """Sensor noise on q and qdot: the loop stays bounded (robustness benchmark's sensor case, in miniature)."""
+    env = Arm2DOFEnv("quintic", observation_noise=(0.001, 0.01))
+    controller = LyapunovController(TwoLinkArm(), 20.0, 5.0, action_low=-30.0, action_high=30.0)
+    from llearn_torchrl.evaluation import evaluate_tracking
+    metrics, rollout = evaluate_tracking(env, controller)
+    assert rollout.shape[0] == env.horizon and metrics["rmse"] < 0.01
