@@ -81,3 +81,11 @@ def test_same_seed_same_figures(tmp_path):
         _train(out, "+env=arm2dof", "algo.updates_per_iteration=5", "logger=none", "plot=false", "seed=3", *TINY)
         runs.append(json.loads((out / "eval.json").read_text()))
     assert runs[0]["rmse"] == runs[1]["rmse"] and runs[0]["itae"] == runs[1]["itae"]
+
+
+def test_api_doc_example_runs():
+    text = (ROOT / "docs" / "api.md").read_text()
+    code = text.split("```python", 1)[1].split("```", 1)[0]
+    namespace: dict = {}
+    exec(compile(code, "docs/api.md", "exec"), namespace)
+    assert namespace["trainer"].frames == 2000
