@@ -16,9 +16,9 @@ from _report import command, machine, stamp, write_section
 from tensordict import TensorDict
 
 from llearn_torchrl.envs import Arm2DOFEnv, TwoLinkArm
-from llearn_torchrl.models import DeLaN
 from llearn_torchrl.modules import LyapunovController
 from llearn_torchrl.objectives import DeLaNLoss
+from llearn_torchrl.trainers import make_model
 
 
 def median_time(fn, repeats: int, warmup: int = 3) -> float:
@@ -49,7 +49,7 @@ def bench_loss(batches, repeats, compile_variants):
         if compile_variants:
             variants += [("hessian + torch.compile", "hessian", True), ("structured + torch.compile", "structured", True)]
         for name, method, compiled in variants:
-            model = DeLaN(2)
+            model = make_model(2)  # the training default (configs/algo/llearn.yaml)
             loss = DeLaNLoss(model, control_dt=1 / 48, method=method)
             opt = torch.optim.Adam(model.parameters(), lr=1e-4)
             forward = torch.compile(loss) if compiled else loss
@@ -75,7 +75,7 @@ def bench_controller(repeats):
     for batch in (1, 1024):
         env = Arm2DOFEnv("sine", batch_size=() if batch == 1 else batch)
         td = env.reset()
-        model = DeLaN(2)
+        model = make_model(2)
         for p in model.parameters():
             p.requires_grad_(False)
         ctrl = LyapunovController(model, 20.0, 5.0, action_low=-30, action_high=30)

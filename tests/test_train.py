@@ -89,3 +89,13 @@ def test_api_doc_example_runs():
     namespace: dict = {}
     exec(compile(code, "docs/api.md", "exec"), namespace)
     assert namespace["trainer"].frames == 2000
+
+
+def test_tiny_crazyflie_run_writes_outputs(tmp_path):
+    _train(tmp_path, "+env=crazyflie", "collector.total_frames=96", "collector.frames_per_batch=48",
+           "algo.updates_per_iteration=3", "env.trajectory=sine", "logger=none", "progress=false")
+    result = json.loads((tmp_path / "eval.json").read_text())
+    assert result["env"] == "crazyflie" and result["samples"] == 96
+    assert (tmp_path / "tracking.png").exists() and (tmp_path / "checkpoint.pt").exists()
+    controller, _ = load_controller(tmp_path / "checkpoint.pt", env="crazyflie")
+    assert controller.model.energy_scale == pytest.approx(1e-5)

@@ -123,7 +123,7 @@ class LyapunovController(TensorDictModuleBase):
                 "LyapunovController: the model produced a non-finite force from finite inputs; the learned model "
                 "has diverged (check the training loss)."
             )
-        return torch.maximum(torch.minimum(u, self.action_high.to(u.dtype)), self.action_low.to(u.dtype)), s
+        return torch.clamp(u, self.action_low.to(u.dtype), self.action_high.to(u.dtype)), s
 
     def leakage(self, time: torch.Tensor) -> torch.Tensor:
         r""":math:`\alpha(t)` of eq. (20)."""
@@ -131,7 +131,7 @@ class LyapunovController(TensorDictModuleBase):
         return a_end + (a0 - a_end) * torch.exp(-time / tau)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        inputs = [self._read(tensordict, key) for key in _STATE_KEYS]
+        inputs = self._read(tensordict)
         if not self.use_integral:
             u, _ = self.control(*inputs)
             tensordict.set("action", u)
@@ -152,20 +152,25 @@ class LyapunovController(TensorDictModuleBase):
         tensordict.set(("next", "d_hat"), d_hat_next)
         return tensordict
 
-    def _read(self, tensordict: TensorDictBase, key: str) -> torch.Tensor:
-        value = tensordict.get(key, None)
-        if value is None:
-            raise KeyError(f"LyapunovController: missing input {key!r}; expected keys {list(_STATE_KEYS)}.")
-        if not value.dtype.is_floating_point:
-            raise TypeError(f"LyapunovController: {key!r} must be a floating-point tensor, got {value.dtype}.")
-        if value.shape[-1] != self.n_dof:
-            raise ValueError(
-                f"LyapunovController: {key!r} must have {self.n_dof} coordinates in its last dimension, got shape "
-                f"{tuple(value.shape)}."
-            )
-        if not torch.isfinite(value).all():
-            raise ValueError(f"LyapunovController: {key!r} contains NaN or Inf; refusing to compute a force from it.")
-        return value
+    def _read(self, tensordict: TensorDictBase) -> list[torch.Tensor]:
+        values = []
+        for key in _STATE_KEYS:
+            value = tensordict.get(key, None)
+            if value is None:
+                raise KeyError(f"LyapunovController: missing input {key!r}; expected keys {list(_STATE_KEYS)}.")
+            if not value.dtype.is_floating_point:
+                raise TypeError(f"LyapunovController: {key!r} must be a floating-point tensor, got {value.dtype}.")
+            if value.shape[-1] != self.n_dof:
+                raise ValueError(
+                    f"LyapunovController: {key!r} must have {self.n_dof} coordinates in its last dimension, got shape "
+                    f"{tuple(value.shape)}."
+                )
+            values.append(value)
+        # one finiteness check for all inputs (a step of a 1 kHz loop); the per-key search only runs on failure
+        if not torch.isfinite(torch.stack(torch.broadcast_tensors(*values))).all():
+            bad = next(k for k, v in zip(_STATE_KEYS, values) if not torch.isfinite(v).all())
+            raise ValueError(f"LyapunovController: {bad!r} contains NaN or Inf; refusing to compute a force from it.")
+        return values
 
     # --------------------------------------------------- recurrent state
     def make_tensordict_primer(self) -> TensorDictPrimer:
