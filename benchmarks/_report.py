@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import math
 import os
 import platform
 import re
@@ -51,9 +52,14 @@ def command() -> str:
 
 
 def mean_std(values: list[float]) -> str:
-    if len(values) == 1:
-        return f"{values[0]:.4g}"
-    return f"{statistics.mean(values):.4g} ± {statistics.stdev(values):.2g}"
+    """``mean ± std`` of the finite values; diverged runs (inf) are counted, not averaged."""
+    finite = [v for v in values if math.isfinite(v)]
+    diverged = f" ({len(values) - len(finite)} of {len(values)} diverged)" if len(finite) < len(values) else ""
+    if not finite:
+        return "inf" + diverged
+    if len(finite) == 1:
+        return f"{finite[0]:.4g}{diverged}"
+    return f"{statistics.mean(finite):.4g} ± {statistics.stdev(finite):.2g}{diverged}"
 
 
 def write_section(name: str, markdown: str, data: dict) -> None:

@@ -36,6 +36,10 @@ def plot_tracking(rollouts: dict[str, TensorDictBase], path: str | os.PathLike, 
         axes[n].plot(tt, e, lw=1.0, label=label)
     for i in range(n):
         axes[i].set_ylabel(f"{names[i]} [rad]")
+        # keep the reference readable when a method diverges (its error still shows in the last panel)
+        lo, hi = float(ref[:, i].min()), float(ref[:, i].max())
+        pad = max(0.5 * (hi - lo), 0.1)
+        axes[i].set_ylim(lo - pad, hi + pad)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[n].set_ylabel("e [rad]")
     axes[n].set_xlabel("t [s]")

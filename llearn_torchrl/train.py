@@ -89,6 +89,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
             trainer.load_state_dict(state)
         summary = trainer.train() if collector is not None else trainer.summary()
     metrics, rollout = evaluate_tracking(controller.wrap_env(eval_env), controller)
+    _save_rollout(rollout, out_dir)
     result = {
         "env": env_name, "trajectory": trajectory, "algo": cfg.algo.name, "seed": int(cfg.seed),
         "samples": int(summary["samples"]), "rmse": metrics["rmse"], "itae": metrics["itae"],
@@ -123,6 +124,7 @@ def _run_baseline(cfg: DictConfig, out_dir: Path, logger) -> dict:
     run_ = BASELINES[name](**common, **extra.get(name, {**budget, "num_envs": int(cfg.env.num_envs), "logger": logger}),
                            **algo)
     metrics, rollout = evaluate_tracking(run_.eval_env, run_.policy)
+    _save_rollout(rollout, out_dir)
     result = {"env": cfg.env.name, "trajectory": cfg.env.trajectory, "algo": name, "seed": int(cfg.seed),
               "samples": int(run_.summary["samples"]), "rmse": metrics["rmse"], "itae": metrics["itae"],
               "train_time_s": float(run_.summary["train_time_s"]), **run_.summary}
@@ -142,6 +144,12 @@ def _run_baseline(cfg: DictConfig, out_dir: Path, logger) -> dict:
 
 
 STATE_FILE = "state.pt"
+
+
+def _save_rollout(rollout, out_dir: Path) -> None:
+    """The evaluation's trajectory (``rollout.pt``), so several runs can be overlaid in one plot later."""
+    keys = [("next", "q"), ("next", "q_ref"), ("next", "time")]
+    torch.save(rollout.select(*keys).to_dict(), out_dir / "rollout.pt")
 _SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "iterations", "iteration")
 
 

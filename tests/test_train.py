@@ -30,6 +30,7 @@ def test_tiny_llearn_run_writes_outputs_and_checkpoint_reloads(tmp_path):
     assert result["samples"] == 96 and result["algo"] == "llearn" and result["trajectory"] == "quintic"
     assert (tmp_path / "tracking.png").stat().st_size > 10_000
     assert json.loads((tmp_path / "stability.json").read_text())["min_eig_mass_matrix"] > 0
+    assert torch.load(tmp_path / "rollout.pt", weights_only=False)["next"]["q"].shape == (480, 2)
     controller, meta = load_controller(tmp_path / "checkpoint.pt", env="arm2dof")
     metrics, _ = evaluate_tracking(controller.wrap_env(Arm2DOFEnv("quintic")), controller)
     assert metrics["rmse"] == pytest.approx(result["rmse"], rel=1e-5)

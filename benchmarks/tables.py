@@ -1,0 +1,186 @@
+"""Issue 4: the paper's Tables 3 and 4 rerun side by side — L-Learning, PID (DE), SAC, TD3 (TorchRL and SB3), oracle.
+
+Every row is a real run of ``python -m llearn_torchrl.train`` in its own directory under ``--runs``; a row whose
+``eval.json`` exists is not run again, so a long table is finished across several sittings (``--max-frames`` runs
+the cheap rows first). The table is rewritten in docs/results.md after every finished run, rows not yet run marked.
+
+    python benchmarks/tables.py --env arm2dof --jobs 2                  # the full arm table
+    python benchmarks/tables.py --env arm2dof --max-frames 10000        # only the rows up to 10k samples
+    python benchmarks/tables.py --env crazyflie --quick                 # smoke check: tiny budgets, one seed
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import torch
+from _report import ROOT, command, machine, mean_std, stamp, write_section
+from tensordict import TensorDict
+
+from llearn_torchrl.plotting import plot_tracking
+
+# (algo, trajectory, samples, seeds) per the paper's tables; samples None = no budget (PID, oracle)
+SEEDS3, SEED1 = (0, 1, 2), (0,)
+TABLES = {
+    "arm2dof": {
+        "trajectories": ("sine", "quintic"),
+        "rows": [("oracle", t, None, SEED1) for t in ("sine", "quintic")]
+        + [(a, t, 10_000, SEEDS3) for t in ("sine", "quintic") for a in ("llearn", "sac", "td3", "sb3_sac", "sb3_td3")]
+        + [("pid", t, None, SEEDS3) for t in ("sine", "quintic")]
+        + [(a, "sine", 50_000, SEEDS3) for a in ("sac", "td3")] + [(a, "quintic", 30_000, SEEDS3) for a in ("sac", "td3")],
+        "paper": {("llearn", "sine", 10_000): (0.009, 1.561, "1 min 10 s"), ("pid", "sine", None): (0.022, 4.152, "-"),
+                  ("sac", "sine", 10_000): (0.225, 45.047, "1 min 55 s"),
+                  ("sac", "sine", 50_000): (0.021, 3.919, "10 min 49 s"),
+                  ("td3", "sine", 10_000): (0.412, 81.364, "1 min 13 s"), ("td3", "sine", 50_000): (0.029, 5.409, "9 min 30 s"),
+                  ("llearn", "quintic", 10_000): (0.007, 0.259, "1 min 10 s"), ("pid", "quintic", None): (0.018, 1.013, "-"),
+                  ("sac", "quintic", 10_000): (0.142, 7.492, "2 min 54 s"),
+                  ("sac", "quintic", 30_000): (0.023, 1.202, "7 min 9 s"),
+                  ("td3", "quintic", 10_000): (0.114, 5.557, "1 min 17 s"),
+                  ("td3", "quintic", 30_000): (0.035, 1.575, "4 min 3 s")},
+    },
+    "crazyflie": {
+        "trajectories": ("step", "sine"),
+        "rows": [("oracle", t, None, SEED1) for t in ("step", "sine")]
+        + [(a, t, 100_000, SEEDS3) for t in ("step", "sine") for a in ("llearn", "sac", "td3", "sb3_sac", "sb3_td3")]
+        + [("pid", t, None, SEEDS3) for t in ("step", "sine")]
+        + [(a, t, 250_000, SEED1) for t in ("step", "sine") for a in ("sac", "td3")] + [("td3", "sine", 500_000, SEED1)],
+        "paper": {("llearn", "step", 100_000): (0.107, 1.705, "5 min 11 s"), ("pid", "step", None): (0.098, 2.195, "-"),
+                  ("sac", "step", 100_000): (0.156, 6.914, "22 min 6 s"),
+                  ("sac", "step", 250_000): (0.090, 3.255, "51 min 28 s"),
+                  ("td3", "step", 100_000): (0.218, 9.955, "14 min 33 s"),
+                  ("td3", "step", 250_000): (0.101, 4.236, "46 min 17 s"),
+                  ("llearn", "sine", 100_000): (0.007, 0.392, "5 min 11 s"), ("pid", "sine", None): (0.048, 2.397, "-"),
+                  ("sac", "sine", 100_000): (0.054, 2.852, "22 min 49 s"),
+                  ("sac", "sine", 250_000): (0.023, 1.258, "51 min 28 s"),
+                  ("td3", "sine", 100_000): (0.196, 9.816, "14 min 6 s"), ("td3", "sine", 250_000): (0.172, 7.321, "38 min 33 s"),
+                  ("td3", "sine", 500_000): (0.057, 2.548, "65 min 27 s")},
+    },
+}
+NAMES = {"llearn": "**L-Learning**", "oracle": "Oracle (true model)", "pid": "PID (DE)", "sac": "SAC (TorchRL)",
+         "td3": "TD3 (TorchRL)", "sb3_sac": "SAC (SB3)", "sb3_td3": "TD3 (SB3)"}
+
+
+def _key(algo, traj, frames, seed) -> str:
+    return f"{algo}-{traj}-{frames or 'na'}-s{seed}"
+
+
+def _run(env: str, runs: Path, algo: str, traj: str, frames, seed: int, quick: bool) -> None:
+    out = runs / _key(algo, traj, frames, seed)
+    if (out / "eval.json").exists():
+        return
+    overrides = [f"+env={env}", f"algo={algo}", f"env.trajectory={traj}", f"seed={seed}", "logger=csv", "progress=false",
+                 f"hydra.run.dir={out}"]
+    if frames is not None:
+        overrides.append(f"collector.total_frames={frames}")
+    if quick and algo == "pid":
+        overrides += ["algo.popsize=2", "algo.maxiter=1"]
+    if quick and algo in ("llearn",):
+        overrides.append("collector.frames_per_batch=1000")
+    env_vars = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline"}
+    proc = subprocess.run([sys.executable, "-m", "llearn_torchrl.train", *overrides], env=env_vars,
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        print(f"FAILED {out.name}:\n{proc.stderr[-2000:]}", file=sys.stderr)
+
+
+def _stats(values):
+    if not values:
+        return "not run yet"
+    return mean_std(values)
+
+
+_LOCK = threading.Lock()
+
+
+def render(env: str, runs: Path, rows, quick: bool) -> None:
+    with _LOCK:
+        _render(env, runs, rows, quick)
+
+
+def _render(env: str, runs: Path, rows, quick: bool) -> None:
+    spec = TABLES[env]
+    lines = [f"## Table: {env} — every method side by side (issue 4)", "",
+             f"Command: `{command()}` — {stamp()} — {machine()}."
+             + (" QUICK MODE: tiny budgets, not the real figures." if quick else ""),
+             "Mean ± standard deviation over the seeds listed; time = collection + training (the paper's). "
+             "'not run yet' rows are part of the table but have not been run on this machine yet.", "",
+             "| Method | Trajectory | Samples | Seeds | RMSE | ITAE | Time (s) | paper RMSE / ITAE / time |",
+             "|---|---|---|---|---|---|---|---|"]
+    data = {}
+    for algo, traj, frames, seeds in rows:
+        results = [json.loads((runs / _key(algo, traj, frames, s) / "eval.json").read_text()) for s in seeds
+                   if (runs / _key(algo, traj, frames, s) / "eval.json").exists()]
+        data[_key(algo, traj, frames, "all")] = results
+        paper = spec["paper"].get((algo, traj, frames), ("-", "-", "-"))
+        done = f"{len(results)}/{len(seeds)}" + (" (one seed)" if len(seeds) == 1 and algo not in ("oracle",) else "")
+        lines.append(f"| {NAMES[algo]} | {traj} | {frames or '-'} | {done} | {_stats([r['rmse'] for r in results])} | "
+                     f"{_stats([r['itae'] for r in results])} | {_stats([r['train_time_s'] for r in results])} | "
+                     f"{paper[0]} / {paper[1]} / {paper[2]} |")
+    lines += ["", "Samples SAC and TD3 need before every seed is at or below L-Learning's mean RMSE "
+              "(within this table's budgets):"]
+    for traj in spec["trajectories"]:
+        ref = [r["rmse"] for (a, t, f, _s) in rows if a == "llearn" and t == traj for r in data[_key(a, t, f, "all")]]
+        if not ref:
+            continue
+        target = statistics.mean(r for r in ref if math.isfinite(r)) if any(math.isfinite(r) for r in ref) else math.inf
+        for algo in ("sac", "td3", "sb3_sac", "sb3_td3"):
+            budgets = sorted(f for (a, t, f, _s) in rows if a == algo and t == traj and data[_key(a, t, f, "all")])
+            reached = [f for f in budgets if all(r["rmse"] <= target for r in data[_key(algo, traj, f, "all")])]
+            if budgets:
+                lines.append(f"- {traj}, {NAMES[algo]}: " + (f"{reached[0]} samples" if reached else
+                             f"not reached within {budgets[-1]} samples (L-Learning {target:.4g})"))
+        largest = {}  # each method's largest budget on this trajectory, seed 0
+        for algo, t, frames, seeds in rows:
+            if t == traj and (algo not in largest or (frames or 0) > (largest[algo][0] or 0)):
+                largest[algo] = (frames, seeds[0])
+        plot = {}
+        for algo, (frames, seed) in largest.items():
+            path = runs / _key(algo, traj, frames, seed) / "rollout.pt"
+            if path.exists():
+                label = NAMES[algo].strip("*") + (f" {frames}" if frames else "")
+                plot[label] = TensorDict(torch.load(path, weights_only=False))
+        if plot:
+            name = f"overlay_{env}_{traj}.png"
+            plot_tracking(plot, (runs if quick else ROOT / "docs") / name,
+                          title=f"{env} / {traj}: every method, seed 0, largest budget")
+            lines.append(f"- overlay plot: [{name}]({name})")
+    if quick:  # a smoke check of the script: printed, never written into the results page
+        (runs / "table.md").write_text("\n".join(lines))
+    else:
+        write_section(f"table-{env}", "\n".join(lines), {"runs": data})
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", choices=sorted(TABLES), default="arm2dof")
+    parser.add_argument("--runs", type=Path, default=None, help="run directories (default benchmarks/runs/ENV)")
+    parser.add_argument("--max-frames", type=int, default=None, help="only rows with at most this budget")
+    parser.add_argument("--algos", nargs="*", default=None)
+    parser.add_argument("--jobs", type=int, default=1)
+    parser.add_argument("--quick", action="store_true")
+    args = parser.parse_args()
+    rows = TABLES[args.env]["rows"]
+    if args.quick:
+        rows = [(a, t, None if f is None else 2000 if args.env == "arm2dof" else 4000, SEED1) for a, t, f, _ in rows
+                if f is None or f == min(ff for aa, tt, ff, _ in rows if ff is not None)]
+    runs = args.runs or ROOT / "benchmarks" / "runs" / (args.env + ("-quick" if args.quick else ""))
+    todo = [(a, t, f, s) for a, t, f, seeds in rows for s in seeds
+            if (args.max_frames is None or (f or 0) <= args.max_frames) and (args.algos is None or a in args.algos)]
+    render(args.env, runs, rows, args.quick)
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        for _ in pool.map(lambda job: (_run(args.env, runs, *job, args.quick), render(args.env, runs, rows, args.quick)),
+                          todo):
+            pass
+    print((runs / "table.md").read_text() if args.quick else (ROOT / "docs" / "results.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
