@@ -137,9 +137,10 @@ def _render(env: str, runs: Path, rows, quick: bool) -> None:
             if budgets:
                 lines.append(f"- {traj}, {NAMES[algo]}: " + (f"{reached[0]} samples" if reached else
                              f"not reached within {budgets[-1]} samples (L-Learning {target:.4g})"))
-        largest = {}  # each method's largest budget on this trajectory, seed 0
+        largest = {}  # each method's largest budget already run on this trajectory, seed 0
         for algo, t, frames, seeds in rows:
-            if t == traj and (algo not in largest or (frames or 0) > (largest[algo][0] or 0)):
+            done = (runs / _key(algo, t, frames, seeds[0]) / "rollout.pt").exists()
+            if t == traj and done and (algo not in largest or (frames or 0) > (largest[algo][0] or 0)):
                 largest[algo] = (frames, seeds[0])
         plot = {}
         for algo, (frames, seed) in largest.items():
