@@ -27,9 +27,10 @@ from torch.func import grad, jacfwd, vmap
 
 from llearn_torchrl.envs.rigid_body import LagrangianSystem
 
+# activation and its derivative, the latter from the pre-activation z and the output a (tanh' = 1 - a^2 reuses a)
 _ACTIVATIONS = {
-    "softplus": (F.softplus, torch.sigmoid),
-    "tanh": (torch.tanh, lambda z: 1 - torch.tanh(z) ** 2),
+    "softplus": (F.softplus, lambda z, a: torch.sigmoid(z)),
+    "tanh": (torch.tanh, lambda z, a: 1 - a * a),
 }
 
 
@@ -129,21 +130,20 @@ class DeLaN(LagrangianSystem):
     def _run(self, layers: nn.ModuleList, x: torch.Tensor, jac: torch.Tensor | None):
         """Forward an MLP; with ``jac = dx/dq`` (``[*B, n, F]``) also return ``d out / dq`` (forward mode).
 
-        Values and Jacobian rows go through each weight matrix in one matmul: ``[x; J] W^T``.
+        Values and Jacobian rows stay separate tensors: slicing one stacked tensor would cost a zero-filled buffer
+        per slice in the backward pass, more than the extra matmul.
         """
         act, dact = _ACTIVATIONS[self.activation]
         if jac is None:
             for layer in layers[:-1]:
                 x = act(layer(x))
             return layers[-1](x), None
-        stacked = torch.cat([x.unsqueeze(-2), jac], -2)  # [*B, 1 + n, F]
         for layer in layers[:-1]:
-            y = stacked @ layer.weight.T
-            z = y[..., 0, :] + layer.bias
-            stacked = torch.cat([act(z).unsqueeze(-2), y[..., 1:, :] * dact(z).unsqueeze(-2)], -2)
+            z = F.linear(x, layer.weight, layer.bias)
+            x = act(z)
+            jac = (jac @ layer.weight.T) * dact(z, x).unsqueeze(-2)
         last = layers[-1]
-        y = stacked @ last.weight.T
-        return y[..., 0, :] + last.bias, y[..., 1:, :]
+        return F.linear(x, last.weight, last.bias), jac @ last.weight.T
 
     def _factor(self, x: torch.Tensor, jx: torch.Tensor | None):
         """Lower-triangular ``R`` and, with ``jx``, ``dR/dq`` as ``[*B, n (derivative), n, n]``."""
@@ -203,13 +203,34 @@ class DeLaN(LagrangianSystem):
         - \partial_q \hat L`.
         """
         if method == "structured":
-            return super().inverse_dynamics(q, qdot, qddot)
+            return self._inverse_dynamics_structured(q, qdot, qddot)
         if method != "hessian":
             raise ValueError(f"inverse_dynamics: unknown method {method!r}, expected 'structured' or 'hessian'.")
         batch = q.shape[:-1]
         flat = lambda x: x.reshape(-1, self.n_dof)  # noqa: E731
         u = vmap(self._inverse_dynamics_single)(flat(q), flat(qdot), flat(qddot))
         return u.reshape(*batch, self.n_dof)
+
+    def _inverse_dynamics_structured(self, q, qdot, qddot):
+        r""":math:`\hat D \ddot q + \hat C \dot q + \hat G` without forming :math:`\partial \hat D / \partial q`.
+
+        With :math:`v = \hat R^\top \dot q` and :math:`\dot R = \sum_k \dot q_k \partial_k \hat R`, the Coriolis
+        force is :math:`\hat C \dot q = \dot D \dot q - \tfrac12 \partial_q (\dot q^\top \hat D \dot q)
+        = s\,(\dot R v + \hat R \dot R^\top \dot q - [(\partial_k \hat R\, v) \cdot \dot q]_k)`: a handful of
+        matrix-vector products instead of the :math:`n^3` tensor :meth:`terms` builds, which is what the loss needs.
+        """
+        n = self.n_dof
+        x, jx = self._features(q, True)
+        R, dR = self._factor(x, jx)
+        qdot_c, qddot_c = qdot.unsqueeze(-1), qddot.unsqueeze(-1)
+        Rt = R.transpose(-1, -2)
+        v = Rt @ qdot_c  # [*B, n, 1]
+        dR_v = (dR @ v.unsqueeze(-3)).squeeze(-1)  # [*B, k, n]: d_k R v
+        R_dot = (qdot.unsqueeze(-2) @ dR.flatten(-2)).unflatten(-1, (n, n)).squeeze(-3)
+        coriolis_force = (R_dot @ v + R @ (R_dot.transpose(-1, -2) @ qdot_c)).squeeze(-1) - (dR_v @ qdot_c).squeeze(-1)
+        inertial_force = (R @ (Rt @ qddot_c)).squeeze(-1) + self.epsilon * qddot
+        _, jP = self._run(self.potential_net, x, jx)
+        return self.energy_scale * (inertial_force + coriolis_force + jP.squeeze(-1))
 
     def _lagrangian_single(self, q, qdot):
         return self.lagrangian(q.unsqueeze(0), qdot.unsqueeze(0)).squeeze(0)

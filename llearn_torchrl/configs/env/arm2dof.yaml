@@ -9,6 +9,8 @@ env:
   kwargs:              # forwarded to Arm2DOFEnv
     torque_limit: 30.0 # N m per joint
     payload: 0.0       # kg at the tip of link 2 (robustness studies)
+    reward_scales: [0.5, 5.0]  # RL baselines only: error scales (rad, rad/s) of the reward's exponentials; SAC sine
+                               # 10k seed 0 gave RMSE 0.87 / 0.28 / 0.50 with [0.1, 1] / [0.5, 5] / [1, 10]
 
 collector:
   total_frames: 10000      # sample budget: control steps collected from the system
