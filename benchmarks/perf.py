@@ -10,15 +10,17 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from functools import partial
 
 import torch
 from _report import command, machine, stamp, write_section
 from tensordict import TensorDict
 
 from llearn_torchrl.envs import Arm2DOFEnv, TwoLinkArm
+from llearn_torchrl.envs.registry import make_env
 from llearn_torchrl.modules import LyapunovController
 from llearn_torchrl.objectives import DeLaNLoss
-from llearn_torchrl.trainers import make_model
+from llearn_torchrl.trainers import make_collector, make_controller, make_model, make_noise
 
 
 def median_time(fn, repeats: int, warmup: int = 3) -> float:
@@ -70,26 +72,60 @@ def bench_loss(batches, repeats, compile_variants):
     return rows
 
 
-def bench_controller(repeats):
+def bench_controller(repeats, compile_variants):
     rows = []
     for batch in (1, 1024):
         env = Arm2DOFEnv("sine", batch_size=() if batch == 1 else batch)
-        td = env.reset()
-        model = make_model(2)
-        for p in model.parameters():
-            p.requires_grad_(False)
-        ctrl = LyapunovController(model, 20.0, 5.0, action_low=-30, action_high=30)
-        keys = [td[k] for k in ("q", "qdot", "q_ref", "qdot_ref", "qddot_ref")]
+        ctrl = LyapunovController(make_model(2), 20.0, 5.0, A=0.01, action_low=-30, action_high=30)
+        td = ctrl.wrap_env(env).reset()
+        step = ctrl.deployable()  # also freezes the model's parameters
+        inputs = tuple(td[k] for k in ("q", "qdot", "q_ref", "qdot_ref", "qddot_ref", "d_hat", "time"))
+        variants = [("TensorDict module (learned model)", lambda: ctrl(td)),
+                    ("control() on tensors (learned model)", lambda: ctrl.control(*inputs[:6])),
+                    ("deployable() step, eager", lambda: step(*inputs))]
+        if compile_variants:
+            compiled = torch.compile(step, fullgraph=True)
+            exported = torch.export.export(step, inputs).module()
+            variants += [("deployable() + torch.compile", lambda: compiled(*inputs)),
+                         ("deployable() + torch.export, .module()", lambda: exported(*inputs))]
         base = None
-        for name, fn in [
-            ("TensorDict module (learned model)", lambda: ctrl(td)),
-            ("control() on tensors (learned model)", lambda: ctrl.control(*keys)),
-        ]:
+        for name, fn in variants:
             with torch.no_grad():
-                t = median_time(fn, repeats)
+                t = median_time(fn, repeats, warmup=10)
             base = base or t
-            rows.append(("controller step", name, batch, t, f"{1 / t:,.0f} steps/s", f"{base / t:.2f}x"))
+            rows.append(("controller step (integral on)", name, batch, t, f"{1 / t:,.0f} steps/s", f"{base / t:.2f}x"))
     return rows
+
+
+def bench_crazyflie(repeats):
+    """Crazyflie collection, learned-model controller + noise in the loop: one process vs one per core."""
+    rows = []
+    eval_env = make_env("crazyflie", "step")
+    for drones in (4, 8):
+        base = None
+        for workers in (1, 2):
+            ctrl = make_controller(make_model(3, energy_scale=1e-5), eval_env, Lambda=25.0, H=3e-4, A=1e-4)
+            noise = make_noise(eval_env, sigma_init=[1e-3, 1e-3, 5e-4], total_frames=10**7, frames_per_batch=2000)
+            build = partial(_crazyflie_env, ctrl, drones // workers)
+            collector = make_collector(build() if workers == 1 else build, ctrl, noise, frames_per_batch=2000,
+                                       total_frames=10**7, num_workers=workers)
+            it = iter(collector)
+            next(it)
+            times = []
+            for _ in range(max(repeats // 10, 3)):
+                start = time.perf_counter()
+                next(it)
+                times.append(time.perf_counter() - start)
+            collector.shutdown()
+            rate = 2000 / statistics.median(times)
+            base = base or rate
+            rows.append(("Crazyflie collection (controller in loop)", f"{drones} drones, {workers} process(es)", drones,
+                         statistics.median(times) / (2000 / drones), f"{rate:,.0f} control steps/s", f"{rate / base:.2f}x"))
+    return rows
+
+
+def _crazyflie_env(ctrl, drones):
+    return ctrl.wrap_env(make_env("crazyflie", "step", batch_size=drones))
 
 
 def bench_collection(repeats):
@@ -116,8 +152,9 @@ def main() -> None:
     args = parser.parse_args()
     repeats = 10 if args.quick else 50
     rows = bench_loss([512] if args.quick else [512, 4096], repeats, compile_variants=not args.quick)
-    rows += bench_controller(repeats * 4)
+    rows += bench_controller(repeats * 4, compile_variants=not args.quick)
     rows += bench_collection(repeats)
+    rows += bench_crazyflie(repeats)
     lines = [
         "## Hot paths (issue 6)", "",
         f"Command: `{command()}` — {stamp()} — {machine()}.", "",

@@ -18,7 +18,7 @@ from llearn_torchrl.envs import (
 )
 from llearn_torchrl.evaluation import evaluate_tracking, tracking_metrics, tracking_rollout
 from llearn_torchrl.models import DeLaN
-from llearn_torchrl.modules import AnnealedGaussianNoise, LyapunovController
+from llearn_torchrl.modules import AnnealedGaussianNoise, ControllerStep, LyapunovController
 from llearn_torchrl.objectives import DeLaNLoss
 from llearn_torchrl.trainers import (
     LLearningTrainer,
@@ -33,7 +33,7 @@ from llearn_torchrl.trainers import (
 __version__ = "0.1.0"
 
 __all__ = [
-    "Arm2DOFEnv", "AnnealedGaussianNoise", "DeLaN", "DeLaNLoss", "LLearningTrainer", "LagrangianSystem",
+    "Arm2DOFEnv", "AnnealedGaussianNoise", "ControllerStep", "DeLaN", "DeLaNLoss", "LLearningTrainer", "LagrangianSystem",
     "LyapunovController", "QuinticTrajectory", "RigidBodyTrackingEnv", "SineTrajectory", "StepTrajectory",
     "TrackingEnvBase", "Trajectory", "TwoLinkArm", "evaluate_tracking", "load_controller", "make_collector",
     "make_controller", "make_lr_scheduler", "make_model", "make_noise", "make_optimizer", "make_replay_buffer",

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import sys
+from functools import partial
 from pathlib import Path
 
 import hydra
@@ -61,17 +62,17 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
                          "energy_scale": cfg.env.inertia_scale}
         model = make_model(eval_env.n_dof, **model_kwargs)
         controller = make_controller(model, eval_env, **controller_kwargs)
-        train_env = controller.wrap_env(make_env(env_name, trajectory, batch_size=cfg.env.num_envs, **env_kwargs))
-        train_env.set_seed(cfg.seed)
+        train_env, workers = _train_env(cfg, controller, env_kwargs)
         frames, per_batch = cfg.collector.total_frames, cfg.collector.frames_per_batch
-        noise = make_noise(train_env, sigma_init=_plain(cfg.noise.sigma_init), total_frames=frames,
+        noise = make_noise(eval_env, sigma_init=_plain(cfg.noise.sigma_init), total_frames=frames,
                            frames_per_batch=per_batch)
         state = _resume_state(cfg, out_dir)
         done = 0 if state is None else state["frames"]
         collector = None
         if done < frames:  # a resumed run collects only what is left: no sample twice
             collector = make_collector(train_env, controller, noise, frames_per_batch=per_batch,
-                                       total_frames=frames - done)
+                                       total_frames=frames - done, num_workers=workers)
+            collector.set_seed(cfg.seed)
         optimizer = make_optimizer(model, lr=algo.optim.lr, weight_decay=algo.optim.weight_decay)
         loss = DeLaNLoss(model, control_dt=eval_env.control_dt, force_scale=cfg.env.force_scale, **_plain(algo.loss))
         # train on the force actually applied (after actuator saturation), which every shipped env reports
@@ -143,6 +144,19 @@ def _run_baseline(cfg: DictConfig, out_dir: Path, logger) -> dict:
     return result
 
 
+def _train_env(cfg: DictConfig, controller, env_kwargs: dict):
+    """The collection env: ``env.num_envs`` systems, batched in this process or split over ``env.num_workers``."""
+    workers, systems = int(cfg.env.get("num_workers", 1)), int(cfg.env.num_envs)
+    if workers < 1 or systems % workers:
+        raise ValueError(f"env.num_envs ({systems}) must be a positive multiple of env.num_workers ({workers}).")
+    build = partial(_wrapped_env, controller, cfg.env.name, cfg.env.trajectory, systems // workers, env_kwargs)
+    return (build() if workers == 1 else build), workers
+
+
+def _wrapped_env(controller, name: str, trajectory: str, systems: int, env_kwargs: dict):
+    return controller.wrap_env(make_env(name, trajectory, batch_size=systems, **env_kwargs))
+
+
 STATE_FILE = "state.pt"
 
 
@@ -150,7 +164,7 @@ def _save_rollout(rollout, out_dir: Path) -> None:
     """The evaluation's trajectory (``rollout.pt``), so several runs can be overlaid in one plot later."""
     keys = [("next", "q"), ("next", "q_ref"), ("next", "time")]
     torch.save(rollout.select(*keys).to_dict(), out_dir / "rollout.pt")
-_SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "iterations", "iteration")
+_SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "iterations", "iteration", "updates")
 
 
 def _resume_state(cfg: DictConfig, out_dir: Path) -> dict | None:

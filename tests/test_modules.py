@@ -123,3 +123,32 @@ def test_stability_report_on_a_closed_loop():
     saturated = LyapunovController(model, 20.0, 5.0, action_low=-0.1, action_high=0.1)
     _, rollout = evaluate_tracking(Arm2DOFEnv("quintic"), saturated)
     assert stability_report(saturated, rollout)["fraction_vdot_nonpositive"] < 1.0
+
+
+def test_deployable_step_matches_the_module_and_survives_export(tmp_path):
+    """ControllerStep gives the TensorDict module's action and d_hat update; a saved torch.export graph does too."""
+    from llearn_torchrl import ControllerStep
+    from llearn_torchrl.trainers import make_model
+
+    torch.manual_seed(0)
+    env = Arm2DOFEnv("sine", batch_size=3)
+    ctrl = LyapunovController(make_model(2), Lambda=20.0, H=5.0, A=0.01, action_low=-30.0, action_high=30.0)
+    wrapped = ctrl.wrap_env(env)
+    td = wrapped.reset()
+    td["d_hat"] = torch.randn(3, 2)
+    td["is_init"] = torch.zeros(3, 1, dtype=torch.bool)
+    expected = ctrl(td.clone())
+    step = ctrl.deployable()
+    assert isinstance(step, ControllerStep)
+    inputs = tuple(td[k] for k in ("q", "qdot", "q_ref", "qdot_ref", "qddot_ref", "d_hat", "time"))
+    u, d_hat = step(*inputs)
+    torch.testing.assert_close(u, expected["action"])
+    torch.testing.assert_close(d_hat, expected["next", "d_hat"])
+    path = tmp_path / "controller.pt2"
+    torch.export.save(torch.export.export(step, inputs), path)
+    loaded = torch.export.load(path).module()
+    u2, d_hat2 = loaded(*(x + 0.01 for x in inputs))  # new values through the same graph
+    u3, d_hat3 = step(*(x + 0.01 for x in inputs))
+    torch.testing.assert_close(u2, u3)
+    torch.testing.assert_close(d_hat2, d_hat3)
+    assert not torch.allclose(u2, u)

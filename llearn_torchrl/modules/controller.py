@@ -25,6 +25,7 @@ from collections.abc import Sequence
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torch import nn
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Compose, EnvBase, InitTracker, TensorDictPrimer, TransformedEnv
 
@@ -110,6 +111,17 @@ class LyapunovController(TensorDictModuleBase):
     # ----------------------------------------------------------- the law
     def control(self, q, qdot, q_ref, qdot_ref, qddot_ref, d_hat=None) -> tuple[torch.Tensor, torch.Tensor]:
         """Eq. (19) on plain tensors: returns the clipped generalised force ``u`` and the sliding variable ``s``."""
+        u, s = self._law(q, qdot, q_ref, qdot_ref, qddot_ref, d_hat)
+        # one host sync per step: the sum of finite forces is finite, a NaN or Inf anywhere makes it non-finite
+        if not math.isfinite(float(u.sum())):
+            raise FloatingPointError(
+                "LyapunovController: the model produced a non-finite force from finite inputs; the learned model "
+                "has diverged (check the training loss)."
+            )
+        return u, s
+
+    def _law(self, q, qdot, q_ref, qdot_ref, qddot_ref, d_hat=None):
+        """Eq. (19) without checks or host syncs, so it traces (``torch.export``, ``torch.compile``) in one graph."""
         lam = self.Lambda.to(q.dtype)
         qdot_r = qdot_ref + (q_ref - q) @ lam.T
         s = qdot_r - qdot
@@ -118,17 +130,16 @@ class LyapunovController(TensorDictModuleBase):
         u = (D @ qddot_r.unsqueeze(-1) + C @ qdot_r.unsqueeze(-1)).squeeze(-1) + G + s @ self.H.to(q.dtype).T
         if d_hat is not None:
             u = u + d_hat
-        if not torch.isfinite(u).all():
-            raise FloatingPointError(
-                "LyapunovController: the model produced a non-finite force from finite inputs; the learned model "
-                "has diverged (check the training loss)."
-            )
         return torch.clamp(u, self.action_low.to(u.dtype), self.action_high.to(u.dtype)), s
 
     def leakage(self, time: torch.Tensor) -> torch.Tensor:
         r""":math:`\alpha(t)` of eq. (20)."""
         a0, a_end, tau = self.alpha
         return a_end + (a0 - a_end) * torch.exp(-time / tau)
+
+    def integral_update(self, d_hat: torch.Tensor, s: torch.Tensor, time: torch.Tensor) -> torch.Tensor:
+        r"""One explicit Euler step of eq. (20): :math:`\hat d + \Delta t\,(-\alpha(t) \hat d + A^{-1} s)`."""
+        return d_hat + self.control_dt * (-self.leakage(time) * d_hat + s @ self.A_inv.to(s.dtype).T)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         inputs = self._read(tensordict)
@@ -146,11 +157,13 @@ class LyapunovController(TensorDictModuleBase):
         if is_init is not None:
             d_hat = torch.where(is_init, torch.zeros_like(d_hat), d_hat)
         u, s = self.control(*inputs, d_hat=d_hat)
-        time = tensordict.get("time")
-        d_hat_next = d_hat + self.control_dt * (-self.leakage(time) * d_hat + s @ self.A_inv.to(s.dtype).T)
         tensordict.set("action", u)
-        tensordict.set(("next", "d_hat"), d_hat_next)
+        tensordict.set(("next", "d_hat"), self.integral_update(d_hat, s, tensordict.get("time")))
         return tensordict
+
+    def deployable(self) -> ControllerStep:
+        """The control step as a plain-tensor :class:`ControllerStep`, ready for ``torch.compile`` or ``torch.export``."""
+        return ControllerStep(self)
 
     def _read(self, tensordict: TensorDictBase) -> list[torch.Tensor]:
         values = []
@@ -167,7 +180,7 @@ class LyapunovController(TensorDictModuleBase):
                 )
             values.append(value)
         # one finiteness check for all inputs (a step of a 1 kHz loop); the per-key search only runs on failure
-        if not torch.isfinite(torch.stack(torch.broadcast_tensors(*values))).all():
+        if not math.isfinite(float(sum(v.sum() for v in values))):
             bad = next(k for k, v in zip(_STATE_KEYS, values) if not torch.isfinite(v).all())
             raise ValueError(f"LyapunovController: {bad!r} contains NaN or Inf; refusing to compute a force from it.")
         return values
@@ -182,3 +195,45 @@ class LyapunovController(TensorDictModuleBase):
         if not self.use_integral:
             return env if isinstance(env, TransformedEnv) else TransformedEnv(env)
         return TransformedEnv(env, Compose(InitTracker(), self.make_tensordict_primer()))
+
+
+class ControllerStep(nn.Module):
+    r"""One step of a :class:`LyapunovController` on plain tensors, with its gains frozen: what a robot runs.
+
+    ``forward(q, qdot, q_ref, qdot_ref, qddot_ref, d_hat, time) -> (u, d_hat_next)``: eq. (19) and the eq. (20)
+    update of :math:`\hat d` (``d_hat`` passes through unchanged when the integral term is off). No tensordict, no
+    Python-side checks, no host synchronisation, so the whole step is one graph:
+
+    * ``torch.compile(step)`` fuses it for a Python control loop;
+    * ``torch.export.export(step, inputs)`` gives a graph that ``torch.export.save`` writes to a ``.pt2`` file,
+      loadable without this package's Python classes (``torch.export.load(path).module()``), or that AOTInductor
+      compiles for C++.
+
+    Non-finite forces are the caller's to check (``torch.isfinite(u).all()``), since a deployed loop decides itself
+    what to do then (hold, brake, hand over).
+
+    Examples:
+        >>> import torch
+        >>> from llearn_torchrl.envs import TwoLinkArm
+        >>> controller = LyapunovController(TwoLinkArm(), Lambda=20.0, H=5.0, A=0.01, action_low=-30, action_high=30)
+        >>> step = controller.deployable()
+        >>> inputs = (*torch.zeros(5, 1, 2), torch.zeros(1, 2), torch.zeros(1))
+        >>> u, d_hat = step(*inputs)
+        >>> exported = torch.export.export(step, inputs)
+        >>> bool(torch.allclose(exported.module()(*inputs)[0], u))
+        True
+    """
+
+    def __init__(self, controller: LyapunovController) -> None:
+        super().__init__()
+        self.controller = controller
+        for p in controller.parameters():
+            p.requires_grad_(False)
+
+    def forward(self, q, qdot, q_ref, qdot_ref, qddot_ref, d_hat, time):
+        ctrl = self.controller
+        if not ctrl.use_integral:
+            u, _ = ctrl._law(q, qdot, q_ref, qdot_ref, qddot_ref)
+            return u, d_hat
+        u, s = ctrl._law(q, qdot, q_ref, qdot_ref, qddot_ref, d_hat)
+        return u, ctrl.integral_update(d_hat, s, time)

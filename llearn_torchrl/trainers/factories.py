@@ -2,15 +2,16 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from tensordict.nn import TensorDictSequential
-from torchrl.collectors import Collector
+from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import RandomSampler
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType
+from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from llearn_torchrl.envs.rigid_body import LagrangianSystem
 from llearn_torchrl.models.delan import DeLaN
@@ -45,24 +46,44 @@ def make_noise(env: EnvBase, *, sigma_init, total_frames: int, frames_per_batch:
     )
 
 
-def make_collector(env: EnvBase, controller: LyapunovController, noise: AnnealedGaussianNoise, *,
-                   frames_per_batch: int, total_frames: int) -> Collector:
-    """A single-process collector running the controller plus noise on the (batched) ``env``."""
+def make_collector(env: EnvBase | Callable[[], EnvBase], controller: LyapunovController,
+                   noise: AnnealedGaussianNoise, *, frames_per_batch: int, total_frames: int,
+                   num_workers: int = 1) -> BaseCollector:
+    """A collector running the controller plus noise on ``env``.
+
+    With ``num_workers=1``, ``env`` is a (batched) env stepped in this process. With ``num_workers > 1``, ``env`` is a
+    zero-argument callable building one worker's (wrapped) env, and a ``MultiSyncCollector`` runs one copy per
+    process: each worker steps its env and evaluates the policy itself, so the only hand-over is the batch and the
+    model weights (shared memory; :class:`LLearningTrainer` calls ``update_policy_weights_()`` after each update
+    round). Worth it where a step is expensive (PyBullet), not for the arm's batched RK4.
+    """
+    if num_workers < 1:
+        raise ValueError(f"collector: num_workers must be >= 1, got {num_workers}.")
+    if num_workers > 1 and isinstance(env, EnvBase):
+        raise ValueError("collector: with num_workers > 1 pass a callable that builds one worker's env, not an env.")
     if total_frames < frames_per_batch:
         raise ValueError(
             f"collector: total_frames ({total_frames}) is smaller than one collection batch ({frames_per_batch}); "
             "lower frames_per_batch or raise total_frames."
         )
-    if frames_per_batch % max(env.batch_size.numel(), 1):
+    if num_workers > 1:
+        probe = env()
+        systems = num_workers * max(probe.batch_size.numel(), 1)
+        probe.close()
+    else:
+        systems = max(env.batch_size.numel(), 1)
+    if frames_per_batch % systems:
         raise ValueError(
             f"collector: frames_per_batch ({frames_per_batch}) must be a multiple of the number of parallel "
-            f"systems ({env.batch_size.numel()})."
+            f"systems ({systems})."
         )
     policy = TensorDictSequential(controller, noise)
-    return Collector(
-        env, policy, frames_per_batch=frames_per_batch, total_frames=total_frames,
-        exploration_type=ExplorationType.RANDOM, auto_register_policy_transforms=False, trust_policy=True,
-    )
+    kwargs = dict(frames_per_batch=frames_per_batch, total_frames=total_frames, exploration_type=ExplorationType.RANDOM,
+                  auto_register_policy_transforms=False, trust_policy=True)
+    if num_workers == 1:
+        return Collector(env, policy, **kwargs)
+    return MultiSyncCollector([env] * num_workers, policy, **kwargs,
+                              weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=False)})
 
 
 def make_replay_buffer(size: int, batch_size: int) -> TensorDictReplayBuffer:

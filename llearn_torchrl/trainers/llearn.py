@@ -118,6 +118,7 @@ class LLearningTrainer:
         self.timer = Timer()
         self.iteration = 0
         self.frames = 0
+        self.updates = 0
         self.diverged_transitions = 0
         self.best: dict = {"rmse": math.inf, "itae": math.inf, "iteration": 0, "frames": 0}
         self.best_state: dict | None = None
@@ -131,7 +132,8 @@ class LLearningTrainer:
             "noise": None if self.noise is None else self.noise.state_dict(),
             "lr_scheduler": None if self.lr_scheduler is None else self.lr_scheduler.state_dict(),
             "replay_buffer": self.replay_buffer.state_dict(), "iteration": self.iteration, "frames": self.frames,
-            "diverged_transitions": self.diverged_transitions, "best": self.best, "best_state": self.best_state,
+            "updates": self.updates, "diverged_transitions": self.diverged_transitions, "best": self.best,
+            "best_state": self.best_state,
             "history": self.history, "timer": dict(self.timer.totals), "torch_rng": torch.get_rng_state(),
         }
 
@@ -143,7 +145,7 @@ class LLearningTrainer:
         if self.lr_scheduler is not None and state["lr_scheduler"] is not None:
             self.lr_scheduler.load_state_dict(state["lr_scheduler"])
         self.replay_buffer.load_state_dict(state["replay_buffer"])
-        self.iteration, self.frames = state["iteration"], state["frames"]
+        self.iteration, self.frames, self.updates = state["iteration"], state["frames"], state["updates"]
         self.diverged_transitions, self.best = state["diverged_transitions"], state["best"]
         self.best_state, self.history = state["best_state"], state["history"]
         self.timer.totals = dict(state["timer"])
@@ -173,6 +175,7 @@ class LLearningTrainer:
             if self.grad_clip is not None:
                 torch.nn.utils.clip_grad_norm_(self.loss_module.parameters(), self.grad_clip)
             self.optimizer.step()
+            self.updates += 1
             if self.lr_scheduler is not None:
                 self.lr_scheduler.step()
             losses.append(loss.detach())
@@ -194,10 +197,13 @@ class LLearningTrainer:
                 break
             self.iteration += 1
             self.frames += data.numel()
+            if self.noise is not None:  # worker processes share this counter: make it exact at each batch boundary
+                self.noise.frames.fill_(self.frames)
             diverged = self._store(data)
             self.diverged_transitions += diverged
             with self.timer("train"):
                 train_log = self._update()
+                self.collector.update_policy_weights_()
             with self.timer("eval"):
                 metrics, _ = evaluate_tracking(self.eval_env, self.controller)
             record = {"iteration": self.iteration, "frames": self.frames, "diverged": diverged, **train_log, **metrics}
@@ -224,7 +230,7 @@ class LLearningTrainer:
         times = self.timer.totals
         return {
             **self.best, "samples": self.frames, "diverged_transitions": self.diverged_transitions,
-            "transitions_stored": len(self.replay_buffer), "iterations": self.iteration,
+            "transitions_stored": len(self.replay_buffer), "iterations": self.iteration, "updates": self.updates,
             "train_time_s": times.get("collect", 0.0) + times.get("train", 0.0),
             "time_collect_s": times.get("collect", 0.0), "time_update_s": times.get("train", 0.0),
             "time_eval_s": times.get("eval", 0.0),

@@ -4,6 +4,7 @@ env:
   name: arm2dof
   trajectory: sine     # sine | quintic
   num_envs: 8          # arms simulated side by side during collection (one batched env)
+  num_workers: 1       # collection processes; the batched RK4 is cheaper than a hand-over between processes
   inertia_scale: 1.0   # typical inertia, kg m^2: DeLaN's energy unit (its networks then output O(1) numbers)
   force_scale: 1.0     # typical generalised force, N m: the unit of DeLaNLoss's force error
   kwargs:              # forwarded to Arm2DOFEnv
