@@ -3,7 +3,8 @@
     python benchmarks/perf.py            # full table, written to docs/results.md
     python benchmarks/perf.py --quick    # fewer repeats, no torch.compile variants
 
-Rows: path, variant, batch, median time per call, throughput, ratio to the path's baseline variant (>1 = faster).
+Rows: path, variant, batch, median time per call (the best of 5 rounds' medians), throughput, ratio to the path's
+baseline variant (>1 = faster).
 """
 from __future__ import annotations
 
@@ -23,15 +24,19 @@ from llearn_torchrl.objectives import DeLaNLoss
 from llearn_torchrl.trainers import make_collector, make_controller, make_model, make_noise
 
 
-def median_time(fn, repeats: int, warmup: int = 3) -> float:
+def median_time(fn, repeats: int, warmup: int = 3, rounds: int = 5) -> float:
+    """The best of ``rounds`` medians of ``repeats // rounds`` calls: a shared VM's noise only ever slows a call down."""
     for _ in range(warmup):
         fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    best = float("inf")
+    for _ in range(rounds):
+        times = []
+        for _ in range(max(repeats // rounds, 1)):
+            start = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - start)
+        best = min(best, statistics.median(times))
+    return best
 
 
 def _transitions(batch: int) -> TensorDict:
@@ -149,7 +154,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--no-write", action="store_true")
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (the training default is 1)")
     args = parser.parse_args()
+    torch.set_num_threads(args.threads)
     repeats = 10 if args.quick else 50
     rows = bench_loss([512] if args.quick else [512, 4096], repeats, compile_variants=not args.quick)
     rows += bench_controller(repeats * 4, compile_variants=not args.quick)
@@ -158,7 +165,8 @@ def main() -> None:
     lines = [
         "## Hot paths (issue 6)", "",
         f"Command: `{command()}` — {stamp()} — {machine()}.", "",
-        "| path | variant | batch | median time | throughput | ratio to baseline |", "|---|---|---|---|---|---|",
+        "| path | variant | batch | median time (best of 5 rounds) | throughput | ratio to baseline |",
+        "|---|---|---|---|---|---|",
     ]
     for path, variant, batch, t, thr, ratio in rows:
         lines.append(f"| {path} | {variant} | {batch} | {t * 1e3:.3f} ms | {thr} | {ratio} |")

@@ -80,6 +80,8 @@ def _run(env: str, runs: Path, algo: str, traj: str, frames, seed: int, quick: b
                  f"hydra.run.dir={out}"]
     if frames is not None:
         overrides.append(f"collector.total_frames={frames}")
+    if (out / "state.pt").exists() and algo != "pid":  # an interrupted row continues from its last checkpoint
+        overrides.append("resume=true")
     if quick and algo == "pid":
         overrides += ["algo.popsize=2", "algo.maxiter=1"]
     if quick and algo in ("llearn",):

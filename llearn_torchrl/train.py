@@ -116,14 +116,30 @@ def _run_baseline(cfg: DictConfig, out_dir: Path, logger) -> dict:
     """``algo=pid|sac|td3|sb3_sac|sb3_td3``: train through ``llearn_torchrl.baselines``, then the same outputs."""
     algo = _plain(cfg.algo)
     name = algo.pop("name")
-    if cfg.resume:
-        raise ValueError(f"resume=true is not supported for algo={name} yet: rerun it from the start.")
     common = {"env_name": cfg.env.name, "trajectory": cfg.env.trajectory, "env_kwargs": _plain(cfg.env.kwargs) or {},
               "seed": int(cfg.seed), "progress": cfg.progress}
     budget = {"total_frames": int(cfg.collector.total_frames)}  # one sample budget knob for every learner
-    extra = {"pid": {"logger": logger}, "sb3_sac": {**budget, "log_dir": out_dir}, "sb3_td3": {**budget, "log_dir": out_dir}}
-    run_ = BASELINES[name](**common, **extra.get(name, {**budget, "num_envs": int(cfg.env.num_envs), "logger": logger}),
-                           **algo)
+    if name == "pid":  # a DE run takes minutes and keeps no partial state worth saving: resume=true reruns it
+        extra = {"logger": logger}
+    else:
+        config, interval = OmegaConf.to_container(cfg, resolve=True), int(cfg.checkpoint_interval)
+        path = out_dir / STATE_FILE
+        if name.startswith("sb3_"):
+            extra = {**budget, "log_dir": out_dir, "resume_state": _resume_state(cfg, out_dir),
+                     "checkpoint_every": algo.pop("checkpoint_every") if interval > 0 else 0,
+                     "on_checkpoint": lambda state: save_atomic({"config": config, "trainer": state}, path)}
+        else:
+            batches = {"n": 0}
+
+            def on_batch(get_state):  # every checkpoint_interval collection batches
+                batches["n"] += 1
+                if interval > 0 and batches["n"] % interval == 0:
+                    save_atomic({"config": config, "trainer": get_state()}, path)
+
+            extra = {**budget, "num_envs": int(cfg.env.num_envs), "logger": logger,
+                     "resume_state": _resume_state(cfg, out_dir), "on_batch": on_batch}
+    algo.pop("checkpoint_every", None)
+    run_ = BASELINES[name](**common, **extra, **algo)
     metrics, rollout = evaluate_tracking(run_.eval_env, run_.policy)
     _save_rollout(rollout, out_dir)
     result = {"env": cfg.env.name, "trajectory": cfg.env.trajectory, "algo": name, "seed": int(cfg.seed),

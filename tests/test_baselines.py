@@ -7,8 +7,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from llearn_torchrl.baselines import PIDPolicy, evaluate_pid, make_pid, pid_costs, train_pid, tune_pid
+from llearn_torchrl.baselines import PIDPolicy, evaluate_pid, load_baseline, make_pid, pid_costs, train_pid, tune_pid
 from llearn_torchrl.envs import Arm2DOFEnv, arm_trajectory
+from llearn_torchrl.evaluation import evaluate_tracking
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ["env.trajectory=quintic", "progress=false", "threads=1"]
@@ -51,6 +52,8 @@ def test_tiny_baseline_run_writes_the_common_outputs(tmp_path, algo):
     assert (tmp_path / "tracking.png").stat().st_size > 10_000
     state = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
     assert state["algo"] == algo and state["eval"]["rmse"] == result["rmse"]
+    policy, eval_env, _ = load_baseline(tmp_path / "checkpoint.pt")  # the saved policy scores what eval.json says
+    assert evaluate_tracking(eval_env, policy)[0]["rmse"] == pytest.approx(result["rmse"], rel=1e-5)
     if algo == "pid":
         # the saved gains reproduce the reported figures; samples count the steps the search simulated
         assert result["samples"] == result["de"]["nfev"] * 480
@@ -121,3 +124,41 @@ def test_pid_errors_say_what_was_expected():
         tune_pid(lambda b: _short_arm(b), 2, kp_range=[0, 2], ki_range=[1, 2], kd_range=[1, 2])
     with pytest.raises(ValueError, match="search_ranges.crazyflie"):
         train_pid(env_name="crazyflie", trajectory="step", search_ranges={"arm2dof": {}}, progress=False)
+
+
+def test_interrupted_torchrl_run_resumes_without_repeating_a_sample():
+    """Stop SAC after its second batch, restart from the saved state: the budget is met, no frame collected twice."""
+    from llearn_torchrl.baselines.rl import train_rl
+
+    kwargs = dict(env_name="arm2dof", trajectory="quintic", num_envs=2, total_frames=192, frames_per_batch=48,
+                  init_random_frames=48, batch_size=32, hidden_sizes=[16], progress=False)
+    saved = {}
+
+    class Interrupted(Exception):
+        pass
+
+    def stop_after_two(get_state):
+        saved.update(get_state())
+        if saved["frames"] == 96:
+            raise Interrupted
+
+    with pytest.raises(Interrupted):
+        train_rl("sac", **kwargs, on_batch=stop_after_two)
+    seen = []
+    run = train_rl("sac", **kwargs, resume_state=dict(saved), on_batch=lambda get: seen.append(get()["frames"]))
+    assert seen == [144, 192] and run.summary["samples"] == 192
+    assert run.summary["updates"] == 192  # utd 1 from the first batch on: the 48 random frames fill one batch
+
+
+@pytest.mark.parametrize("algo", ["td3", "sb3_td3"])
+def test_resume_true_continues_a_baseline_from_its_state(tmp_path, algo):
+    """A finished run's state.pt resumed with resume=true: nothing left to collect, same samples, same outputs."""
+    tiny = [*BASE, *TINY[algo], "logger=none", "plot=false"] + (["algo.checkpoint_every=48"] if algo.startswith("sb3") else [])
+    first = _train(tmp_path, "+env=arm2dof", f"algo={algo}", *tiny)
+    assert (tmp_path / "state.pt").is_file()
+    state = torch.load(tmp_path / "state.pt", weights_only=False)
+    assert state["trainer"]["frames"] == 96
+    (tmp_path / "eval.json").unlink()
+    again = _train(tmp_path, "+env=arm2dof", f"algo={algo}", *tiny, "resume=true")
+    assert again["samples"] == first["samples"] == 96
+    assert again["train_time_s"] == pytest.approx(first["train_time_s"], rel=0.5)

@@ -134,3 +134,14 @@ def test_gymnasium_registration_passes_checker():
             break
     assert truncated and total == 480
     assert env.action_space.contains(env.action_space.sample())
+
+
+@pytest.mark.parametrize("payload", [0.0, 0.5])
+def test_arm_closed_form_forward_dynamics_matches_the_generic_solve(payload):
+    from llearn_torchrl.envs.rigid_body import LagrangianSystem
+
+    torch.manual_seed(0)
+    arm = TwoLinkArm(payload=payload)
+    q, qdot, u = (x.double() for x in torch.randn(3, 64, 2).unbind(0))
+    generic = LagrangianSystem.forward_dynamics(arm, q, qdot, 10 * u)
+    torch.testing.assert_close(arm.forward_dynamics(q, qdot, 10 * u), generic, rtol=1e-12, atol=1e-10)

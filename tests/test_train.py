@@ -2,6 +2,7 @@ import json
 import os
 import subprocess
 import sys
+from functools import partial
 from pathlib import Path
 
 import pytest
@@ -100,3 +101,35 @@ def test_tiny_crazyflie_run_writes_outputs(tmp_path):
     assert (tmp_path / "tracking.png").exists() and (tmp_path / "checkpoint.pt").exists()
     controller, _ = load_controller(tmp_path / "checkpoint.pt", env="crazyflie")
     assert controller.model.energy_scale == pytest.approx(1e-5)
+
+
+def test_two_collection_processes_collect_the_exact_budget():
+    """make_collector(num_workers=2): both workers' frames arrive, the shared noise counter and the weights follow."""
+    from llearn_torchrl import (
+        DeLaNLoss,
+        LLearningTrainer,
+        make_collector,
+        make_controller,
+        make_model,
+        make_noise,
+        make_optimizer,
+        make_replay_buffer,
+    )
+
+    eval_env = Arm2DOFEnv("quintic")
+    model = make_model(2)
+    controller = make_controller(model, eval_env, Lambda=20.0, H=5.0, A=0.01)
+    noise = make_noise(eval_env, sigma_init=5.0, total_frames=192, frames_per_batch=96)
+    collector = make_collector(partial(_wrapped_arm, controller), controller, noise, frames_per_batch=96,
+                               total_frames=192, num_workers=2)
+    trainer = LLearningTrainer(
+        collector=collector, loss_module=DeLaNLoss(model, control_dt=eval_env.control_dt),
+        optimizer=make_optimizer(model, lr=1e-3), replay_buffer=make_replay_buffer(1000, 32), controller=controller,
+        eval_env=controller.wrap_env(eval_env), updates_per_iteration=2, progress=False, noise=noise)
+    summary = trainer.train()
+    assert summary["samples"] == 192 and summary["transitions_stored"] == 192 and summary["updates"] == 4
+    assert int(noise.frames) == 192
+
+
+def _wrapped_arm(controller):
+    return controller.wrap_env(Arm2DOFEnv("quintic", batch_size=4))

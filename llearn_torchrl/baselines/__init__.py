@@ -5,11 +5,13 @@
 * ``sb3_sac``, ``sb3_td3``: Stable-Baselines3 on the Gymnasium registrations (:mod:`~llearn_torchrl.baselines.sb3`).
 
 ``BASELINES`` maps the entry point's ``algo.name`` to its function; every function takes ``env_name``,
-``trajectory``, ``env_kwargs`` and the algorithm's own settings (``configs/algo/<name>.yaml``).
+``trajectory``, ``env_kwargs`` and the algorithm's own settings (``configs/algo/<name>.yaml``). :func:`load_baseline`
+rebuilds a trained one from its ``checkpoint.pt``.
 """
 from functools import partial
 
 from llearn_torchrl.baselines.common import BaselineRun, rl_env
+from llearn_torchrl.baselines.loading import load_baseline
 from llearn_torchrl.baselines.pid import PIDPolicy, PIDTuning, evaluate_pid, make_pid, pid_costs, train_pid, tune_pid
 from llearn_torchrl.baselines.rl import (
     OffPolicyAgent,
@@ -32,7 +34,8 @@ BASELINES = {
 }
 
 __all__ = [
-    "BASELINES", "BaselineRun", "OffPolicyAgent", "PIDPolicy", "PIDTuning", "SB3Policy", "evaluate_pid", "make_pid",
+    "BASELINES", "BaselineRun", "OffPolicyAgent", "PIDPolicy", "PIDTuning", "SB3Policy", "evaluate_pid", "load_baseline",
+    "make_pid",
     "make_qvalue", "make_sac", "make_sac_actor", "make_td3", "make_td3_actor", "pid_costs", "rl_env",
     "train_off_policy", "train_pid", "train_rl", "train_sb3", "tune_pid",
 ]

@@ -99,6 +99,7 @@ class OffPolicyAgent:
     loss_module: nn.Module
     update: Callable[[TensorDictBase, int], dict]
     exploration: nn.Module | None = None
+    optimizers: tuple[torch.optim.Optimizer, ...] = ()
 
 
 def _adam(params, lr: float) -> torch.optim.Adam:
@@ -135,7 +136,7 @@ def make_sac(env: EnvBase, *, hidden_sizes: Sequence[int] = (256, 256), activati
         target.step()
         return {k: float(out[k].detach()) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")}
 
-    return OffPolicyAgent(actor=actor, collector_policy=actor, loss_module=loss, update=update)
+    return OffPolicyAgent(actor=actor, collector_policy=actor, loss_module=loss, update=update, optimizers=optimizers)
 
 
 def make_td3(env: EnvBase, *, hidden_sizes: Sequence[int] = (256, 256), activation: str = "relu", lr: float = 3e-4,
@@ -180,7 +181,7 @@ def make_td3(env: EnvBase, *, hidden_sizes: Sequence[int] = (256, 256), activati
         return log
 
     return OffPolicyAgent(actor=actor, collector_policy=TensorDictSequential(actor, noise), loss_module=loss,
-                          update=update, exploration=noise)
+                          update=update, exploration=noise, optimizers=(actor_opt, critic_opt))
 
 
 def _step(optimizers, loss_value: torch.Tensor, module: nn.Module, grad_clip: float | None) -> None:
@@ -197,18 +198,37 @@ def _step(optimizers, loss_value: torch.Tensor, module: nn.Module, grad_clip: fl
 
 def train_off_policy(agent: OffPolicyAgent, collector: Collector, replay_buffer: TensorDictReplayBuffer, *,
                      init_random_frames: int, utd_ratio: float = 1.0, eval_env: EnvBase | None = None,
-                     eval_interval: int = 0, logger=None, progress: bool = True) -> dict:
+                     eval_interval: int = 0, logger=None, progress: bool = True, state: dict | None = None,
+                     on_batch: Callable[[Callable[[], dict]], None] | None = None) -> dict:
     """The shared off-policy loop: collect a batch, store it, then ``utd_ratio`` updates per collected frame.
 
     Updates start once ``init_random_frames`` frames (collected with uniform random actions by the collector) are
     stored. Every ``eval_interval`` frames (0 = never) the deterministic tracking test runs on ``eval_env`` and is
     logged under ``eval/``; it is not counted in ``train_time_s``. Returns ``samples``, ``updates`` and the times.
+
+    ``state`` (from a previous run's ``on_batch``) restores the networks, optimisers, replay buffer, counters, times
+    and RNG; the ``collector`` then covers only the frames still to collect. ``on_batch(get_state)`` is called after
+    every batch, ``get_state()`` returning that resumable state.
     """
     if utd_ratio <= 0:
         raise ValueError(f"utd_ratio: expected > 0 updates per collected frame, got {utd_ratio}.")
-    timer, frames, updates, next_eval = Timer(), 0, 0, eval_interval
+    timer, frames, updates = Timer(), 0, 0
+    if state is not None:
+        agent.loss_module.load_state_dict(state["loss_module"])
+        for opt, saved in zip(agent.optimizers, state["optimizers"], strict=True):
+            opt.load_state_dict(saved)
+        replay_buffer.load_state_dict(state["replay_buffer"])
+        frames, updates, timer.totals = state["frames"], state["updates"], dict(state["timer"])
+        torch.set_rng_state(state["torch_rng"])
+    next_eval = (frames // eval_interval + 1) * eval_interval if eval_interval > 0 else 0
     keys = list(dict.fromkeys(agent.loss_module.in_keys))
-    bar = tqdm(total=collector.total_frames, disable=not progress, desc="RL", unit="frames")
+
+    def get_state() -> dict:
+        return {"loss_module": agent.loss_module.state_dict(), "optimizers": [o.state_dict() for o in agent.optimizers],
+                "replay_buffer": replay_buffer.state_dict(), "frames": frames, "updates": updates,
+                "timer": dict(timer.totals), "torch_rng": torch.get_rng_state()}
+
+    bar = tqdm(total=frames + collector.total_frames, initial=frames, disable=not progress, desc="RL", unit="frames")
     iterator = iter(collector)
     while True:
         with timer("collect"):
@@ -234,6 +254,8 @@ def train_off_policy(agent: OffPolicyAgent, collector: Collector, replay_buffer:
         if logger is not None:
             for name, value in {**record, **{f"time/{k}": v for k, v in timer.totals.items()}}.items():
                 logger.log_scalar(name, value, step=frames)
+        if on_batch is not None:
+            on_batch(get_state)
         bar.update(data.numel())
         bar.set_postfix(reward=f"{record['train/reward']:.3f}", **({"rmse": f"{record['eval/rmse']:.4g}"}
                                                                    if "eval/rmse" in record else {}))
@@ -251,12 +273,15 @@ _AGENTS = {"sac": make_sac, "td3": make_td3}
 def train_rl(algo: str, *, env_name: str, trajectory: str, env_kwargs: dict | None = None, seed: int = 0, num_envs: int = 1,
              total_frames: int, frames_per_batch: int, init_random_frames: int, utd_ratio: float = 1.0,
              batch_size: int = 256, buffer_size: int = 1_000_000, eval_interval: int = 0, logger=None,
-             progress: bool = True, **agent_kwargs) -> BaselineRun:
+             progress: bool = True, resume_state: dict | None = None,
+             on_batch: Callable[[Callable[[], dict]], None] | None = None, **agent_kwargs) -> BaselineRun:
     """Build and train a TorchRL ``sac`` or ``td3`` agent on ``env_name``/``trajectory``; see ``configs/algo/``.
 
     ``agent_kwargs`` go to :func:`make_sac` / :func:`make_td3`. The sample budget ``total_frames`` counts control steps
     over all ``num_envs`` systems, the random warm-up included. ``seed`` seeds torch (networks, warm-up actions,
-    exploration, replay sampling) and the envs.
+    exploration, replay sampling) and the envs. ``resume_state`` (what ``on_batch``'s ``get_state()`` returned in an
+    interrupted run) continues that run: only the remaining frames are collected, the random warm-up only if it was
+    not finished, and episodes restart from the trajectory's start.
     """
     if algo not in _AGENTS:
         raise ValueError(f"train_rl: expected algo 'sac' or 'td3', got {algo!r}.")
@@ -268,15 +293,25 @@ def train_rl(algo: str, *, env_name: str, trajectory: str, env_kwargs: dict | No
     torch.manual_seed(seed)
     train_env = rl_env(make_env(env_name, trajectory, batch_size=num_envs, **env_kwargs))
     eval_env = rl_env(make_env(env_name, trajectory, batch_size=(), **env_kwargs))
-    train_env.set_seed(seed)
+    done = 0 if resume_state is None else int(resume_state["frames"])
+    train_env.set_seed(seed + done)  # a resumed run starts new episodes with new noise, not a replay of the first
     eval_env.set_seed(seed)
     agent = _AGENTS[algo](train_env, **agent_kwargs)
-    collector = Collector(train_env, agent.collector_policy, frames_per_batch=frames_per_batch, total_frames=total_frames,
-                          init_random_frames=init_random_frames, exploration_type=ExplorationType.RANDOM,
-                          trust_policy=True, auto_register_policy_transforms=False)
-    summary = train_off_policy(agent, collector, make_replay_buffer(buffer_size, batch_size),
-                               init_random_frames=init_random_frames, utd_ratio=utd_ratio, eval_env=eval_env,
-                               eval_interval=eval_interval, logger=logger, progress=progress)
+    replay_buffer = make_replay_buffer(buffer_size, batch_size)
+    if done < total_frames:
+        collector = Collector(train_env, agent.collector_policy, frames_per_batch=frames_per_batch,
+                              total_frames=total_frames - done, init_random_frames=max(init_random_frames - done, 0),
+                              exploration_type=ExplorationType.RANDOM, trust_policy=True,
+                              auto_register_policy_transforms=False)
+        summary = train_off_policy(agent, collector, replay_buffer, init_random_frames=init_random_frames,
+                                   utd_ratio=utd_ratio, eval_env=eval_env, eval_interval=eval_interval, logger=logger,
+                                   progress=progress, state=resume_state, on_batch=on_batch)
+    else:  # interrupted after the last batch: nothing left to collect
+        agent.loss_module.load_state_dict(resume_state["loss_module"])
+        t = resume_state["timer"]
+        summary = {"samples": done, "updates": resume_state["updates"],
+                   "train_time_s": t.get("collect", 0.0) + t.get("train", 0.0), "time_collect_s": t.get("collect", 0.0),
+                   "time_update_s": t.get("train", 0.0), "time_eval_s": t.get("eval", 0.0)}
     train_env.close()
     return BaselineRun(policy=agent.actor, eval_env=eval_env, summary=summary,
                        state={"loss_module": agent.loss_module.state_dict(), "agent_kwargs": agent_kwargs})

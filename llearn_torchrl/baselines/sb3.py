@@ -8,7 +8,9 @@ TorchRL agents. No tensorboard: SB3 logs CSV under the run directory when asked 
 """
 from __future__ import annotations
 
+import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
@@ -65,7 +67,9 @@ def _algorithm(algo: str):
 
 def train_sb3(algo: str, *, env_name: str, trajectory: str, env_kwargs: dict | None = None, seed: int = 0,
               total_frames: int, net_arch: list[int] | None = None, action_noise_sigma: float | None = None,
-              log_dir: str | Path | None = None, progress: bool = False, **sb3_kwargs) -> BaselineRun:
+              log_dir: str | Path | None = None, progress: bool = False, resume_state: dict | None = None,
+              checkpoint_every: int = 0, on_checkpoint: Callable[[dict], None] | None = None,
+              **sb3_kwargs) -> BaselineRun:
     """Train SB3's ``SAC`` or ``TD3`` (``MlpPolicy``) for ``total_frames`` steps; see ``configs/algo/sb3_*.yaml``.
 
     Args:
@@ -78,26 +82,45 @@ def train_sb3(algo: str, *, env_name: str, trajectory: str, env_kwargs: dict | N
             ``None`` means none (SB3's default; TD3 then explores only by its random warm-up).
         log_dir: write SB3's CSV log and the model (``<algo>.zip``, loadable with ``SAC.load``) there.
         progress: SB3's progress bar (needs ``tqdm`` and ``rich``).
+        resume_state: what ``on_checkpoint`` received in an interrupted run: the model and replay buffer saved in
+            ``log_dir`` are loaded and training continues for the remaining steps.
+        checkpoint_every: every this many steps (0 = never) save the model and the replay buffer in ``log_dir``
+            (``sb3_state.zip``, ``sb3_replay.pkl``, each replaced atomically), then call ``on_checkpoint(state)``.
         **sb3_kwargs: forwarded to the SB3 constructor (``learning_rate``, ``learning_starts``, ``batch_size``, ...).
     """
     cls = _algorithm(algo)
     if env_name not in GYM_IDS:
         raise ValueError(f"train_sb3: no Gymnasium registration for env {env_name!r}: expected one of {sorted(GYM_IDS)}.")
+    if (resume_state is not None or checkpoint_every) and log_dir is None:
+        raise ValueError("train_sb3: checkpoints and resume need a log_dir to keep the model and the replay buffer in.")
     env_kwargs = env_kwargs or {}
     from stable_baselines3.common.noise import NormalActionNoise
 
     train_env = gym.make(GYM_IDS[env_name], trajectory=trajectory, **env_kwargs)
     n = train_env.action_space.shape[0]
     noise = None if action_noise_sigma is None else NormalActionNoise(np.zeros(n), action_noise_sigma * np.ones(n))
-    model = cls("MlpPolicy", train_env, action_noise=noise, seed=seed, device="cpu", verbose=0,
-                policy_kwargs=None if net_arch is None else {"net_arch": list(net_arch)}, **sb3_kwargs)
+    elapsed = 0.0
+    if resume_state is None:
+        model = cls("MlpPolicy", train_env, action_noise=noise, seed=seed, device="cpu", verbose=0,
+                    policy_kwargs=None if net_arch is None else {"net_arch": list(net_arch)}, **sb3_kwargs)
+    else:
+        model = cls.load(Path(log_dir) / _MODEL_FILE, env=train_env, device="cpu")
+        model.load_replay_buffer(Path(log_dir) / _REPLAY_FILE)
+        elapsed = float(resume_state["train_time_s"])
     if log_dir is not None:
         from stable_baselines3.common.logger import configure
 
         model.set_logger(configure(str(Path(log_dir) / "sb3"), ["csv"]))
     start = time.perf_counter()
-    model.learn(total_timesteps=int(total_frames), progress_bar=progress)
-    train_time = time.perf_counter() - start
+    callback = None
+    if checkpoint_every:
+        callback = _checkpoint_callback(Path(log_dir), int(checkpoint_every),
+                                        lambda: elapsed + time.perf_counter() - start, on_checkpoint)
+    remaining = int(total_frames) - int(model.num_timesteps)
+    if remaining > 0:
+        model.learn(total_timesteps=remaining, progress_bar=progress, callback=callback,
+                    reset_num_timesteps=resume_state is None)
+    train_time = elapsed + time.perf_counter() - start
     if log_dir is not None:
         model.save(Path(log_dir) / f"{algo}.zip")
     train_env.close()
@@ -106,3 +129,25 @@ def train_sb3(algo: str, *, env_name: str, trajectory: str, env_kwargs: dict | N
     state = {"sb3_class": cls.__name__, "sb3_policy": model.policy.state_dict(),
              "sb3_kwargs": {**sb3_kwargs, "net_arch": net_arch, "action_noise_sigma": action_noise_sigma}}
     return BaselineRun(policy=SB3Policy(model), eval_env=eval_env, summary=summary, state=state)
+
+
+_MODEL_FILE, _REPLAY_FILE = "sb3_state.zip", "sb3_replay.pkl"
+
+
+def _checkpoint_callback(log_dir: Path, every: int, clock: Callable[[], float], on_checkpoint):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Checkpoint(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps % every == 0:
+                for name, save in ((_MODEL_FILE, self.model.save), (_REPLAY_FILE, self.model.save_replay_buffer)):
+                    tmp = log_dir / f".{name}.tmp"
+                    save(tmp)
+                    # SB3 appends its own suffix when the name lacks it; take whichever file it wrote
+                    written = tmp if tmp.exists() else next(log_dir.glob(f".{name}.tmp*"))
+                    os.replace(written, log_dir / name)
+                if on_checkpoint is not None:
+                    on_checkpoint({"frames": int(self.num_timesteps), "train_time_s": clock()})
+            return True
+
+    return Checkpoint()

@@ -86,6 +86,30 @@ class TwoLinkArm(LagrangianSystem):
         self.lc1 = l1 / 2
         self.lc2 = (m2 * l2 / 2 + payload * l2) / self.m2
         self.j2 = inertia + m2 * (l2 / 2 - self.lc2) ** 2 + payload * (l2 - self.lc2) ** 2
+        self._cache: dict = {}
+
+    def forward_dynamics(self, q, qdot, u) -> torch.Tensor:
+        """``D^{-1} (u - C qdot - G)`` in closed form (the 2x2 inverse): the simulator's inner loop, 20 calls a step."""
+        a1, a2, a3, g1, g2 = self._constants(q)
+        (a, b), (da, db), (u1, u2) = q.unbind(-1), qdot.unbind(-1), u.unbind(-1)
+        a2cb = a2 * torch.cos(b)
+        d11, d12 = torch.add(a1, a2cb, alpha=2.0), a3 + a2cb
+        h = a2 * torch.sin(b)  # minus the Coriolis factor
+        gravity2 = g2 * torch.sin(a + b)
+        rhs1 = u1 + h * db * torch.add(db, da, alpha=2.0) - g1 * torch.sin(a) - gravity2
+        rhs2 = u2 - h * da * da - gravity2
+        det = d11 * a3 - d12 * d12
+        return torch.stack([a3 * rhs1 - d12 * rhs2, d11 * rhs2 - d12 * rhs1], -1) / det.unsqueeze(-1)
+
+    def _constants(self, like: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The closed form's constants as 0-dim tensors of ``like``'s dtype (scalar-times-tensor costs a conversion)."""
+        key = (like.dtype, like.device)
+        if key not in self._cache:
+            m1, m2, l1, lc1, lc2, g = self.m1, self.m2, self.l1, self.lc1, self.lc2, self.g
+            a3 = m2 * lc2**2 + self.j2
+            values = (m1 * lc1**2 + self.j1 + m2 * l1**2 + a3, m2 * l1 * lc2, a3, (m1 * lc1 + m2 * l1) * g, m2 * lc2 * g)
+            self._cache[key] = tuple(torch.tensor(v, dtype=like.dtype, device=like.device) for v in values)
+        return self._cache[key]
 
     def terms(self, q, qdot):
         a, b = q[..., 0], q[..., 1]
@@ -142,23 +166,32 @@ class RigidBodyTrackingEnv(TrackingEnvBase):
         self.system = system
         self.substeps = int(substeps)
         self.friction = torch.as_tensor(friction, dtype=self.dtype).expand(self.n_dof).clone()
+        self._frictionless = bool((self.friction == 0).all())  # skips two ops in each of the 20 evaluations a step
 
     def _extra_observations(self):
         return {"qddot_true": self.n_dof}
 
     def _acceleration(self, q, qdot, u):
+        if self._frictionless:
+            return self.system.forward_dynamics(q, qdot, u)
         return self.system.forward_dynamics(q, qdot, u - self.friction * qdot)
 
     def _simulate(self, u):
+        # torch.add(x, y, alpha=c) rather than x + c * y: a Python scalar times a float32 tensor costs an extra
+        # conversion op, and this loop runs 20 dynamics evaluations per control step
         h = self.control_dt / self.substeps
         q, v = self._q, self._qdot
         qddot_true = self._acceleration(q, v, u)
+        add = torch.add
         for i in range(self.substeps):
             k1q, k1v = v, qddot_true if i == 0 else self._acceleration(q, v, u)
-            k2q, k2v = v + h / 2 * k1v, self._acceleration(q + h / 2 * k1q, v + h / 2 * k1v, u)
-            k3q, k3v = v + h / 2 * k2v, self._acceleration(q + h / 2 * k2q, v + h / 2 * k2v, u)
-            k4q, k4v = v + h * k3v, self._acceleration(q + h * k3q, v + h * k3v, u)
-            q = q + h / 6 * (k1q + 2 * k2q + 2 * k3q + k4q)
-            v = v + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+            k2q = add(v, k1v, alpha=h / 2)
+            k2v = self._acceleration(add(q, k1q, alpha=h / 2), k2q, u)
+            k3q = add(v, k2v, alpha=h / 2)
+            k3v = self._acceleration(add(q, k2q, alpha=h / 2), k3q, u)
+            k4q = add(v, k3v, alpha=h)
+            k4v = self._acceleration(add(q, k3q, alpha=h), k4q, u)
+            q = add(q, add(add(k1q, k4q), add(k2q, k3q), alpha=2.0), alpha=h / 6)
+            v = add(v, add(add(k1v, k4v), add(k2v, k3v), alpha=2.0), alpha=h / 6)
         self._q, self._qdot = q, v
         return {"qddot_true": qddot_true}

@@ -181,8 +181,9 @@ class LyapunovController(TensorDictModuleBase):
             values.append(value)
         # one finiteness check for all inputs (a step of a 1 kHz loop); the per-key search only runs on failure
         if not math.isfinite(float(sum(v.sum() for v in values))):
-            bad = next(k for k, v in zip(_STATE_KEYS, values) if not torch.isfinite(v).all())
-            raise ValueError(f"LyapunovController: {bad!r} contains NaN or Inf; refusing to compute a force from it.")
+            bad = next((k for k, v in zip(_STATE_KEYS, values) if not torch.isfinite(v).all()), None)
+            if bad is not None:  # None: finite values whose sum overflowed
+                raise ValueError(f"LyapunovController: {bad!r} contains NaN or Inf; refusing to compute a force from it.")
         return values
 
     # --------------------------------------------------- recurrent state

@@ -1,6 +1,7 @@
 r"""The DeLaN training loss of eq. (12): the inverse model's force against the force that was applied."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -124,9 +125,12 @@ class DeLaNLoss(LossModule):
                     f"DeLaNLoss: {key!r} must be a float tensor with {self.model.n_dof} coordinates, got "
                     f"{value.dtype} of shape {tuple(value.shape)}."
                 )
-            if not torch.isfinite(value).all():
-                raise ValueError(f"DeLaNLoss: {key!r} contains NaN or Inf; drop diverged transitions before training.")
             values[name] = value
+        # one host sync for all entries (a sum of finite values is finite); the per-key search only runs on failure
+        if not math.isfinite(float(sum(v.sum() for v in values.values()))):
+            bad = next((getattr(keys, k) for k, v in values.items() if not torch.isfinite(v).all()), None)
+            if bad is not None:  # None: finite values whose sum overflowed
+                raise ValueError(f"DeLaNLoss: {bad!r} contains NaN or Inf; drop diverged transitions before training.")
         if self.acceleration == "simulator":
             return values["q"], values["qdot"], values["qddot"], values["action"]
         q = 0.5 * (values["q"] + values["next_q"])

@@ -13,3 +13,4 @@ tau: 0.005               # SB3 default
 gamma: 0.99              # SB3 default
 train_freq: 1            # env steps between updates (SB3 default)
 gradient_steps: 1        # updates per train_freq (SB3 default)
+checkpoint_every: 10000  # steps between saves of the model and replay buffer (checkpoint_interval > 0); resume=true continues

@@ -15,3 +15,4 @@ gradient_steps: 1        # updates per train_freq (SB3 default)
 policy_delay: 2          # SB3 default
 target_policy_noise: 0.2 # SB3 default
 target_noise_clip: 0.5   # SB3 default
+checkpoint_every: 10000  # steps between saves of the model and replay buffer (checkpoint_interval > 0); resume=true continues
