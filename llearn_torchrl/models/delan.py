@@ -117,21 +117,28 @@ class DeLaN(LagrangianSystem):
 
     # ------------------------------------------------------------- networks
     def _features(self, q: torch.Tensor, with_jacobian: bool):
-        """Network inputs ``x = (sin q_a, cos q_a, q_l)`` and, optionally, ``dx/dq`` laid out as ``[*B, n, F]``."""
+        """Network inputs ``x = (sin q_a, cos q_a, q_l)`` and, optionally, ``dx/dq`` laid out as ``[n, *B, F]``.
+
+        The derivative index leads in every Jacobian here, so the per-layer products with the activation's slope
+        broadcast over the leading dimension (contiguous rows): about twice as fast as broadcasting over a middle one.
+        """
         qa, ql = q.index_select(-1, self._angular_idx), q.index_select(-1, self._linear_idx)
         sa, ca = torch.sin(qa), torch.cos(qa)
         x = torch.cat([sa, ca, ql], -1)
         if not with_jacobian:
             return x, None
-        sel_a, sel_l = self._select_angular.to(q.dtype), self._select_linear.to(q.dtype)
-        jac = torch.cat([sel_a * ca.unsqueeze(-2), -sel_a * sa.unsqueeze(-2), sel_l.expand(*q.shape[:-1], -1, -1)], -1)
+        lead = (self.n_dof, *([1] * (q.dim() - 1)))
+        sel_a = self._select_angular.to(q.dtype).view(*lead, self._select_angular.shape[1])
+        sel_l = self._select_linear.to(q.dtype).view(*lead, self._select_linear.shape[1])
+        jac = torch.cat([sel_a * ca, -(sel_a * sa), sel_l.expand(self.n_dof, *q.shape[:-1], -1)], -1)
         return x, jac
 
-    def _run(self, layers: nn.ModuleList, x: torch.Tensor, jac: torch.Tensor | None):
-        """Forward an MLP; with ``jac = dx/dq`` (``[*B, n, F]``) also return ``d out / dq`` (forward mode).
+    def _run(self, layers: nn.ModuleList, x: torch.Tensor, jac: torch.Tensor | None, value: bool = True):
+        """Forward an MLP; with ``jac = dx/dq`` (``[n, *B, F]``) also return ``d out / dq`` (forward mode).
 
         Values and Jacobian rows stay separate tensors: slicing one stacked tensor would cost a zero-filled buffer
-        per slice in the backward pass, more than the extra matmul.
+        per slice in the backward pass, more than the extra matmul. ``value=False`` skips the output layer's value
+        (``None``), which the dynamics never need from the potential (only its gradient ``G``).
         """
         act, dact = _ACTIVATIONS[self.activation]
         if jac is None:
@@ -141,12 +148,12 @@ class DeLaN(LagrangianSystem):
         for layer in layers[:-1]:
             z = F.linear(x, layer.weight, layer.bias)
             x = act(z)
-            jac = (jac @ layer.weight.T) * dact(z, x).unsqueeze(-2)
+            jac = (jac @ layer.weight.T) * dact(z, x)
         last = layers[-1]
-        return F.linear(x, last.weight, last.bias), jac @ last.weight.T
+        return F.linear(x, last.weight, last.bias) if value else None, jac @ last.weight.T
 
     def _factor(self, x: torch.Tensor, jx: torch.Tensor | None):
-        """Lower-triangular ``R`` and, with ``jx``, ``dR/dq`` as ``[*B, n (derivative), n, n]``."""
+        """Lower-triangular ``R`` and, with ``jx``, ``dR/dq`` as ``[n (derivative), *B, n, n]``."""
         n = self.n_dof
         raw, jraw = self._run(self.mass_net, x, jx)
         diag = raw[..., :n] + self.diagonal_shift
@@ -154,7 +161,7 @@ class DeLaN(LagrangianSystem):
         R = (packed @ self._scatter).unflatten(-1, (n, n))
         if jraw is None:
             return R, None
-        jpacked = torch.cat([jraw[..., :n] * torch.sigmoid(diag).unsqueeze(-2), jraw[..., n:]], -1)
+        jpacked = torch.cat([jraw[..., :n] * torch.sigmoid(diag), jraw[..., n:]], -1)
         return R, (jpacked @ self._scatter).unflatten(-1, (n, n))
 
     # --------------------------------------------------------- public terms
@@ -186,13 +193,14 @@ class DeLaN(LagrangianSystem):
         scale = self.energy_scale
         Rt = R.transpose(-1, -2)
         D = scale * (R @ Rt + self.epsilon * torch.eye(n, dtype=q.dtype, device=q.device))
-        dR_Rt = scale * (dR @ Rt.unsqueeze(-3))
-        dD = dR_Rt + dR_Rt.transpose(-1, -2)  # dD[..., k, i, j] = d D_ij / d q_k
-        D_dot = (qdot.unsqueeze(-2) @ dD.flatten(-2)).unflatten(-1, (n, n)).squeeze(-3)  # sum_k qdot_k dD_k
-        M = (dD @ qdot.unsqueeze(-1).unsqueeze(-3)).squeeze(-1)  # M[..., a, c] = (dD_a qdot)_c
+        dR_Rt = scale * (dR @ Rt)
+        dD = dR_Rt + dR_Rt.transpose(-1, -2)  # dD[k, ..., i, j] = d D_ij / d q_k
+        qdot_k = qdot.movedim(-1, 0)
+        D_dot = (qdot_k[..., None, None] * dD).sum(0)  # sum_k qdot_k dD_k
+        M = (dD @ qdot.unsqueeze(-1)).squeeze(-1).movedim(0, -2)  # M[..., a, c] = (dD_a qdot)_c
         C = 0.5 * (D_dot + M.transpose(-1, -2) - M)
-        _, jP = self._run(self.potential_net, x, jx)
-        return D, C, scale * jP.squeeze(-1)
+        _, jP = self._run(self.potential_net, x, jx, value=False)
+        return D, C, scale * jP.squeeze(-1).movedim(0, -1)
 
     def inverse_dynamics(self, q, qdot, qddot, method: str = "structured") -> torch.Tensor:
         r"""The generalised force :math:`\hat u` that produces ``qddot`` at ``(q, qdot)`` (eq. 11).
@@ -219,18 +227,18 @@ class DeLaN(LagrangianSystem):
         = s\,(\dot R v + \hat R \dot R^\top \dot q - [(\partial_k \hat R\, v) \cdot \dot q]_k)`: a handful of
         matrix-vector products instead of the :math:`n^3` tensor :meth:`terms` builds, which is what the loss needs.
         """
-        n = self.n_dof
         x, jx = self._features(q, True)
         R, dR = self._factor(x, jx)
         qdot_c, qddot_c = qdot.unsqueeze(-1), qddot.unsqueeze(-1)
         Rt = R.transpose(-1, -2)
         v = Rt @ qdot_c  # [*B, n, 1]
-        dR_v = (dR @ v.unsqueeze(-3)).squeeze(-1)  # [*B, k, n]: d_k R v
-        R_dot = (qdot.unsqueeze(-2) @ dR.flatten(-2)).unflatten(-1, (n, n)).squeeze(-3)
-        coriolis_force = (R_dot @ v + R @ (R_dot.transpose(-1, -2) @ qdot_c)).squeeze(-1) - (dR_v @ qdot_c).squeeze(-1)
+        dR_v = (dR @ v).squeeze(-1)  # [k, *B, n]: d_k R v
+        R_dot = (qdot.movedim(-1, 0)[..., None, None] * dR).sum(0)
+        coriolis_force = ((R_dot @ v + R @ (R_dot.transpose(-1, -2) @ qdot_c)).squeeze(-1)
+                          - (dR_v * qdot).sum(-1).movedim(0, -1))
         inertial_force = (R @ (Rt @ qddot_c)).squeeze(-1) + self.epsilon * qddot
-        _, jP = self._run(self.potential_net, x, jx)
-        return self.energy_scale * (inertial_force + coriolis_force + jP.squeeze(-1))
+        _, jP = self._run(self.potential_net, x, jx, value=False)
+        return self.energy_scale * (inertial_force + coriolis_force + jP.squeeze(-1).movedim(0, -1))
 
     def _lagrangian_single(self, q, qdot):
         return self.lagrangian(q.unsqueeze(0), qdot.unsqueeze(0)).squeeze(0)

@@ -94,7 +94,10 @@ def make_replay_buffer(size: int, batch_size: int) -> TensorDictReplayBuffer:
 
 
 def make_optimizer(model: torch.nn.Module, *, lr: float, weight_decay: float = 0.0) -> torch.optim.Optimizer:
-    return torch.optim.Adam(model.parameters(), lr=lr, weight_decay=weight_decay)
+    """Adam; the fused kernel where the parameters allow it (a few ops per step instead of ~10 per tensor)."""
+    params = list(model.parameters())
+    fused = all(p.device.type in ("cpu", "cuda") and p.dtype in (torch.float32, torch.float64) for p in params)
+    return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, fused=fused or None)
 
 
 def make_lr_scheduler(optimizer: torch.optim.Optimizer, *, total_updates: int, warmup_updates: int = 0,
