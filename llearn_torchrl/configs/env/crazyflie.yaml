@@ -3,8 +3,9 @@
 env:
   name: crazyflie
   trajectory: step       # step | sine
-  num_envs: 4            # drones simulated side by side during collection (one PyBullet client each)
+  num_envs: 8            # drones simulated side by side during collection (one PyBullet client each)
   num_workers: 2         # collection processes (one per core), num_envs / num_workers drones each; 1 = this process
+                         # (8 drones: 2 processes collect 1.2-1.4x faster than 1; 4 drones: no gain, see results.md)
   inertia_scale: 1.0e-5  # typical inertia, kg m^2: DeLaN's energy unit (its networks then output O(1) numbers)
   force_scale: 1.0e-3    # typical generalised force, N m: the unit of DeLaNLoss's force error
   kwargs:                # forwarded to CrazyflieEnv
