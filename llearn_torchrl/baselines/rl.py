@@ -261,10 +261,13 @@ def train_off_policy(agent: OffPolicyAgent, collector: Collector, replay_buffer:
                                                                    if "eval/rmse" in record else {}))
     bar.close()
     collector.shutdown()
-    t = timer.totals
-    return {"samples": frames, "updates": updates, "train_time_s": t.get("collect", 0.0) + t.get("train", 0.0),
-            "time_collect_s": t.get("collect", 0.0), "time_update_s": t.get("train", 0.0),
-            "time_eval_s": t.get("eval", 0.0)}
+    return _summary(frames, updates, timer.totals)
+
+
+def _summary(frames: int, updates: int, totals: dict) -> dict:
+    collect, train = totals.get("collect", 0.0), totals.get("train", 0.0)
+    return {"samples": frames, "updates": updates, "train_time_s": collect + train, "time_collect_s": collect,
+            "time_update_s": train, "time_eval_s": totals.get("eval", 0.0)}
 
 
 _AGENTS = {"sac": make_sac, "td3": make_td3}
@@ -308,10 +311,7 @@ def train_rl(algo: str, *, env_name: str, trajectory: str, env_kwargs: dict | No
                                    progress=progress, state=resume_state, on_batch=on_batch)
     else:  # interrupted after the last batch: nothing left to collect
         agent.loss_module.load_state_dict(resume_state["loss_module"])
-        t = resume_state["timer"]
-        summary = {"samples": done, "updates": resume_state["updates"],
-                   "train_time_s": t.get("collect", 0.0) + t.get("train", 0.0), "time_collect_s": t.get("collect", 0.0),
-                   "time_update_s": t.get("train", 0.0), "time_eval_s": t.get("eval", 0.0)}
+        summary = _summary(done, resume_state["updates"], resume_state["timer"])
     train_env.close()
     return BaselineRun(policy=agent.actor, eval_env=eval_env, summary=summary,
                        state={"loss_module": agent.loss_module.state_dict(), "agent_kwargs": agent_kwargs})
