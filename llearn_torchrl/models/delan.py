@@ -27,10 +27,11 @@ from torch.func import grad, jacfwd, vmap
 
 from llearn_torchrl.envs.rigid_body import LagrangianSystem
 
-# activation and its derivative, the latter from the pre-activation z and the output a (tanh' = 1 - a^2 reuses a)
+# activation and its derivative, the latter from the pre-activation z and the output a (tanh' = 1 - a^2 reuses a;
+# addcmul, since a Python scalar minus a float32 tensor costs an extra conversion op)
 _ACTIVATIONS = {
     "softplus": (F.softplus, lambda z, a: torch.sigmoid(z)),
-    "tanh": (torch.tanh, lambda z, a: 1 - a * a),
+    "tanh": (torch.tanh, lambda z, a: torch.addcmul(a.new_ones(()), a, a, value=-1.0)),
 }
 
 

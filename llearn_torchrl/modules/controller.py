@@ -135,11 +135,13 @@ class LyapunovController(TensorDictModuleBase):
     def leakage(self, time: torch.Tensor) -> torch.Tensor:
         r""":math:`\alpha(t)` of eq. (20)."""
         a0, a_end, tau = self.alpha
-        return a_end + (a0 - a_end) * torch.exp(-time / tau)
+        # alpha/scalar forms: a float32 tensor times a Python float costs an extra conversion op in torch
+        return torch.add(torch.full_like(time, a_end), torch.exp(torch.mul(time, -1.0 / tau)), alpha=a0 - a_end)
 
     def integral_update(self, d_hat: torch.Tensor, s: torch.Tensor, time: torch.Tensor) -> torch.Tensor:
         r"""One explicit Euler step of eq. (20): :math:`\hat d + \Delta t\,(-\alpha(t) \hat d + A^{-1} s)`."""
-        return d_hat + self.control_dt * (-self.leakage(time) * d_hat + s @ self.A_inv.to(s.dtype).T)
+        rate = torch.addcmul(s @ self.A_inv.to(s.dtype).T, self.leakage(time), d_hat, value=-1.0)
+        return torch.add(d_hat, rate, alpha=self.control_dt)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         inputs = self._read(tensordict)
@@ -155,7 +157,7 @@ class LyapunovController(TensorDictModuleBase):
         d_hat = tensordict.get("d_hat")
         is_init = tensordict.get("is_init", None)
         if is_init is not None:
-            d_hat = torch.where(is_init, torch.zeros_like(d_hat), d_hat)
+            d_hat = d_hat.masked_fill(is_init, 0.0)
         u, s = self.control(*inputs, d_hat=d_hat)
         tensordict.set("action", u)
         tensordict.set(("next", "d_hat"), self.integral_update(d_hat, s, tensordict.get("time")))
