@@ -133,3 +133,15 @@ def test_two_collection_processes_collect_the_exact_budget():
 
 def _wrapped_arm(controller):
     return controller.wrap_env(Arm2DOFEnv("quintic", batch_size=4))
+
+
+def test_api_doc_deployment_example_runs(tmp_path):
+    """docs/api.md "Deploying the controller": compile and export a trained run's controller, as written there."""
+    _train(tmp_path / "run", "+env=arm2dof", "algo.updates_per_iteration=2", "logger=none", "plot=false", *TINY)
+    text = (ROOT / "docs" / "api.md").read_text()
+    code = text.split("## Deploying the controller", 1)[1].split("```python", 1)[1].split("```", 1)[0]
+    code = code.replace("outputs/.../checkpoint.pt", str(tmp_path / "run" / "checkpoint.pt"))
+    code = code.replace('"controller.pt2"', repr(str(tmp_path / "controller.pt2")))
+    namespace: dict = {}
+    exec(compile(code, "docs/api.md", "exec"), namespace)
+    assert namespace["u"].shape == (1, 2) and torch.isfinite(namespace["u"]).all()
