@@ -1,12 +1,13 @@
 """Issue 4: the paper's Tables 3 and 4 rerun side by side — L-Learning, PID (DE), SAC, TD3 (TorchRL and SB3), oracle.
 
 Every row is a real run of ``python -m llearn_torchrl.train`` in its own directory under ``--runs``; a row whose
-``eval.json`` exists is not run again, so a long table is finished across several sittings (``--max-frames`` runs
-the cheap rows first). The table is rewritten in docs/results.md after every finished run, rows not yet run marked.
+``eval.json`` exists is not run again and one interrupted with a ``state.pt`` continues from it (``resume=true``), so
+a long table is finished across several sittings (``--max-frames`` runs the cheap rows first). The table is rewritten in docs/results.md after every finished run, rows not yet run marked.
 
     python benchmarks/tables.py --env arm2dof --jobs 2                  # the full arm table
     python benchmarks/tables.py --env arm2dof --max-frames 10000        # only the rows up to 10k samples
     python benchmarks/tables.py --env crazyflie --quick                 # smoke check: tiny budgets, one seed
+    python benchmarks/tables.py --env arm2dof --render-only             # rewrite the table from finished runs
 """
 from __future__ import annotations
 
@@ -169,6 +170,7 @@ def main() -> None:
     parser.add_argument("--algos", nargs="*", default=None)
     parser.add_argument("--jobs", type=int, default=1)
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--render-only", action="store_true", help="rewrite the table from the runs already done")
     args = parser.parse_args()
     rows = TABLES[args.env]["rows"]
     if args.quick:
@@ -176,7 +178,8 @@ def main() -> None:
                 if f is None or f == min(ff for aa, tt, ff, _ in rows if ff is not None)]
     runs = args.runs or ROOT / "benchmarks" / "runs" / (args.env + ("-quick" if args.quick else ""))
     todo = [(a, t, f, s) for a, t, f, seeds in rows for s in seeds
-            if (args.max_frames is None or (f or 0) <= args.max_frames) and (args.algos is None or a in args.algos)]
+            if (args.max_frames is None or (f or 0) <= args.max_frames) and (args.algos is None or a in args.algos)
+            and not args.render_only]
     render(args.env, runs, rows, args.quick)
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         for _ in pool.map(lambda job: (_run(args.env, runs, *job, args.quick), render(args.env, runs, rows, args.quick)),
