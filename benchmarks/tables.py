@@ -2,7 +2,8 @@
 
 Every row is a real run of ``python -m llearn_torchrl.train`` in its own directory under ``--runs``; a row whose
 ``eval.json`` exists is not run again and one interrupted with a ``state.pt`` continues from it (``resume=true``), so
-a long table is finished across several sittings (``--max-frames`` runs the cheap rows first). The table is rewritten in docs/results.md after every finished run, rows not yet run marked.
+a long table is finished across several sittings (``--max-frames`` runs the cheap rows first). The table is
+rewritten in docs/results.md after every finished run, rows not yet run marked.
 
     python benchmarks/tables.py --env arm2dof --jobs 2                  # the full arm table
     python benchmarks/tables.py --env arm2dof --max-frames 10000        # only the rows up to 10k samples
