@@ -145,3 +145,15 @@ def test_api_doc_deployment_example_runs(tmp_path):
     namespace: dict = {}
     exec(compile(code, "docs/api.md", "exec"), namespace)
     assert namespace["u"].shape == (1, 2) and torch.isfinite(namespace["u"]).all()
+
+
+def test_multirun_sweep_with_the_joblib_launcher(tmp_path):
+    """The README's sweep: Hydra multirun over seeds, run by the joblib launcher, one eval.json per job."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "WANDB_MODE": "offline"}
+    cmd = [sys.executable, "-m", "llearn_torchrl.train", "-m", "+env=arm2dof", "algo=oracle", "env.trajectory=quintic",
+           "seed=0,1", "logger=none", "plot=false", "progress=false", "hydra/launcher=joblib",
+           "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={tmp_path}"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    results = [json.loads((tmp_path / job / "eval.json").read_text()) for job in ("0", "1")]
+    assert [r["seed"] for r in results] == [0, 1] and all(r["algo"] == "oracle" for r in results)
