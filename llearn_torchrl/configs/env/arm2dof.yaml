@@ -12,6 +12,7 @@ env:
     payload: 0.0       # kg at the tip of link 2 (robustness studies)
     reward_scales: [0.5, 5.0]  # RL baselines only: error scales (rad, rad/s) of the reward's exponentials; SAC sine
                                # 10k seed 0 gave RMSE 0.87 / 0.28 / 0.50 with [0.1, 1] / [0.5, 5] / [1, 10]
+                               # (chosen on the sine; on the quintic neither scale comes near the paper at 10k)
 
 collector:
   total_frames: 10000      # sample budget: control steps collected from the system
