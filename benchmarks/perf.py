@@ -83,7 +83,7 @@ def bench_controller(repeats, compile_variants):
         env = Arm2DOFEnv("sine", batch_size=() if batch == 1 else batch)
         ctrl = LyapunovController(make_model(2), 20.0, 5.0, A=0.01, action_low=-30, action_high=30)
         td = ctrl.wrap_env(env).reset()
-        step = ctrl.deployable()  # also freezes the model's parameters
+        step = ctrl.deployable()
         inputs = tuple(td[k] for k in ("q", "qdot", "q_ref", "qdot_ref", "qddot_ref", "d_hat", "time"))
         variants = [("TensorDict module (learned model)", lambda: ctrl(td)),
                     ("control() on tensors (learned model)", lambda: ctrl.control(*inputs[:6])),

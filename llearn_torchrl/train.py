@@ -115,7 +115,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
 def _run_baseline(cfg: DictConfig, out_dir: Path, logger) -> dict:
     """``algo=pid|sac|td3|sb3_sac|sb3_td3``: train through ``llearn_torchrl.baselines``, then the same outputs."""
     algo = _plain(cfg.algo)
-    name = algo.pop("name")
+    name, checkpoint_every = algo.pop("name"), algo.pop("checkpoint_every", 0)
     common = {"env_name": cfg.env.name, "trajectory": cfg.env.trajectory, "env_kwargs": _plain(cfg.env.kwargs) or {},
               "seed": int(cfg.seed), "progress": cfg.progress}
     budget = {"total_frames": int(cfg.collector.total_frames)}  # one sample budget knob for every learner
@@ -126,7 +126,7 @@ def _run_baseline(cfg: DictConfig, out_dir: Path, logger) -> dict:
         path = out_dir / STATE_FILE
         if name.startswith("sb3_"):
             extra = {**budget, "log_dir": out_dir, "resume_state": _resume_state(cfg, out_dir),
-                     "checkpoint_every": algo.pop("checkpoint_every") if interval > 0 else 0,
+                     "checkpoint_every": checkpoint_every if interval > 0 else 0,
                      "on_checkpoint": lambda state: save_atomic({"config": config, "trainer": state}, path)}
         else:
             batches = {"n": 0}
@@ -138,7 +138,6 @@ def _run_baseline(cfg: DictConfig, out_dir: Path, logger) -> dict:
 
             extra = {**budget, "num_envs": int(cfg.env.num_envs), "logger": logger,
                      "resume_state": _resume_state(cfg, out_dir), "on_batch": on_batch}
-    algo.pop("checkpoint_every", None)
     run_ = BASELINES[name](**common, **extra, **algo)
     metrics, rollout = evaluate_tracking(run_.eval_env, run_.policy)
     _save_rollout(rollout, out_dir)

@@ -141,11 +141,9 @@ def _checkpoint_callback(log_dir: Path, every: int, clock: Callable[[], float], 
         def _on_step(self) -> bool:
             if self.num_timesteps % every == 0:
                 for name, save in ((_MODEL_FILE, self.model.save), (_REPLAY_FILE, self.model.save_replay_buffer)):
-                    tmp = log_dir / f".{name}.tmp"
+                    tmp = log_dir / f".{name}.tmp"  # has a suffix, so SB3 appends none of its own
                     save(tmp)
-                    # SB3 appends its own suffix when the name lacks it; take whichever file it wrote
-                    written = tmp if tmp.exists() else next(log_dir.glob(f".{name}.tmp*"))
-                    os.replace(written, log_dir / name)
+                    os.replace(tmp, log_dir / name)
                 if on_checkpoint is not None:
                     on_checkpoint({"frames": int(self.num_timesteps), "train_time_s": clock()})
             return True

@@ -53,4 +53,3 @@ def true_model(name: str, **kwargs) -> LagrangianSystem:
 def angular_coordinates(name: str) -> tuple[bool, ...]:
     _check(name)
     return ENVS[name][3]
-

@@ -201,7 +201,7 @@ class LyapunovController(TensorDictModuleBase):
 
 
 class ControllerStep(nn.Module):
-    r"""One step of a :class:`LyapunovController` on plain tensors, with its gains frozen: what a robot runs.
+    r"""One step of a :class:`LyapunovController` on plain tensors, without autograd: what a robot runs.
 
     ``forward(q, qdot, q_ref, qdot_ref, qddot_ref, d_hat, time) -> (u, d_hat_next)``: eq. (19) and the eq. (20)
     update of :math:`\hat d` (``d_hat`` passes through unchanged when the integral term is off). No tensordict, no
@@ -230,13 +230,9 @@ class ControllerStep(nn.Module):
     def __init__(self, controller: LyapunovController) -> None:
         super().__init__()
         self.controller = controller
-        for p in controller.parameters():
-            p.requires_grad_(False)
 
     def forward(self, q, qdot, q_ref, qdot_ref, qddot_ref, d_hat, time):
         ctrl = self.controller
-        if not ctrl.use_integral:
-            u, _ = ctrl._law(q, qdot, q_ref, qdot_ref, qddot_ref)
-            return u, d_hat
-        u, s = ctrl._law(q, qdot, q_ref, qdot_ref, qddot_ref, d_hat)
-        return u, ctrl.integral_update(d_hat, s, time)
+        with torch.no_grad():  # a deployed step needs no graph; the shared model stays trainable
+            u, s = ctrl._law(q, qdot, q_ref, qdot_ref, qddot_ref, d_hat if ctrl.use_integral else None)
+            return u, ctrl.integral_update(d_hat, s, time) if ctrl.use_integral else d_hat
