@@ -20,6 +20,7 @@ from llearn_torchrl.envs.crazyflie import (
     euler_rates_to_body_rates,
     rotation_matrix,
 )
+from llearn_torchrl.envs.tracking import TrackingEnvBase
 from llearn_torchrl.evaluation import evaluate_tracking
 from llearn_torchrl.modules import LyapunovController
 
@@ -151,6 +152,32 @@ def test_env_rejects_bad_arguments():
         CrazyflieEnv(params=CrazyflieParameters(mass=0.03))
     with pytest.raises(ValueError, match="3 coordinates"):
         CrazyflieEnv(crazyflie_trajectory("sine", amplitude=0.1, frequency=1.0, rate=0.0, n_dof=2))
+    with pytest.raises(ValueError, match="altitude_reward"):
+        CrazyflieEnv(altitude_reward=(0.2, 0.0))
+    with pytest.raises(ValueError, match="max_tracking_error"):
+        CrazyflieEnv(max_tracking_error=0.0)
+
+
+def test_reward_adds_the_altitude_term(make_env):
+    """Zero error at the 'step' start: w_p + w_v + w_z; tilted without compensation it sinks and the term falls."""
+    env = make_env("step", reward_weights=(1.0, 0.2), altitude_reward=(0.5, 0.1))
+    td = env.step(env.reset().set("action", torch.zeros(3)))
+    assert float(td["next", "reward"]) == pytest.approx(1.7, abs=1e-3)
+    env.tilt_compensation = False
+    td = env.rollout(48, lambda td: td.set("action", torch.tensor([2e-5, 0.0, 0.0])), break_when_any_done=False)
+    sunk = env.start_height - float(env.position[2])
+    assert sunk > 0.01
+    expected = TrackingEnvBase._reward(env, td["next"][-1]) + 0.5 * math.exp(-((sunk / 0.1) ** 2))
+    torch.testing.assert_close(td["next", "reward"][-1], expected)
+
+
+def test_lost_tracking_terminates_the_episode(make_env):
+    """Full roll torque tips the drone past the bound within a second: terminated (not truncated), data finite."""
+    env = make_env("step", max_tracking_error=1.0)
+    td = env.rollout(48, lambda td: td.set("action", torch.tensor([8e-3, 0.0, 0.0])))
+    assert td.shape[-1] < 48 and td["next", "terminated"][-1].all() and not td["next", "truncated"].any()
+    assert (td["next", "q"][-1] - td["next", "q_ref"][-1]).abs().max() > 1.0
+    assert (td["next", "q"][:-1] - td["next", "q_ref"][:-1]).abs().max() <= 1.0
 
 
 def test_hover_at_baseline_thrust_holds_altitude(make_env):

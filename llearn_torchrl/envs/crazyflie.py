@@ -265,6 +265,10 @@ class CrazyflieEnv(TrackingEnvBase):
             :attr:`CrazyflieParameters.torque_limits`.
         tilt_compensation: divide the hover thrust by ``cos(roll) cos(pitch)``.
         start_height: initial altitude in m.
+        altitude_reward: ``(weight, scale)`` of the reward's altitude term
+            ``weight * exp(-(z - start_height)^2 / scale^2)`` (scale in m), added to the base class's attitude and
+            rate terms; weight 0 = none. The paper rewards altitude too; here the tilt-compensated hover thrust holds
+            it, so the term mostly rewards not tipping past the 2x thrust cap.
         sim_dt, control_dt: PyBullet and control periods in s; ``control_dt`` must be a multiple of ``sim_dt``.
         urdf_path: the drone's URDF.
         **kwargs: forwarded to :class:`~llearn_torchrl.envs.TrackingEnvBase` (reward settings, sensor noise, ...).
@@ -289,6 +293,7 @@ class CrazyflieEnv(TrackingEnvBase):
         torque_limit: float | Sequence[float] | None = None,
         tilt_compensation: bool = True,
         start_height: float = 10.0,
+        altitude_reward: tuple[float, float] = (0.0, 1.0),
         sim_dt: float = 1 / 240,
         control_dt: float = 1 / 48,
         urdf_path: str | Path = CF2X_URDF,
@@ -313,6 +318,10 @@ class CrazyflieEnv(TrackingEnvBase):
         super().__init__(trajectory, -limit, limit, control_dt=control_dt, batch_size=batch_size, **kwargs)
         self.params, self.sim_dt, self.substeps = params, float(sim_dt), int(round(substeps))
         self.tilt_compensation, self.start_height = bool(tilt_compensation), float(start_height)
+        weight, scale = (float(v) for v in altitude_reward)
+        if weight < 0 or scale <= 0:
+            raise ValueError(f"altitude_reward: expected (weight >= 0, scale > 0 m), got {tuple(altitude_reward)}.")
+        self.altitude_reward = (weight, scale)
         self.urdf_path = Path(urdf_path)
         self._n = max(1, self.batch_size.numel())
         self._clients: list[int] = []
@@ -362,6 +371,14 @@ class CrazyflieEnv(TrackingEnvBase):
 
     def _extra_observations(self):
         return {"rpm": 4}
+
+    def _reward(self, td) -> torch.Tensor:
+        reward = super()._reward(td)
+        weight, scale = self.altitude_reward
+        if weight == 0:
+            return reward
+        dz = self._position[..., 2:] - self.start_height
+        return reward + weight * torch.exp(-dz.pow(2) / scale**2)
 
     # -------------------------------------------------------------------- state
     @property

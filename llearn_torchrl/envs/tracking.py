@@ -38,6 +38,9 @@ class TrackingEnvBase(EnvBase):
         reward_scales: ``(position, velocity)`` error scales of the reward's exponentials.
         reward_weights: ``(position, velocity)`` weights of the reward's exponentials.
         max_velocity: a state with ``|qdot|`` above this (or non-finite) counts as diverged and ends the episode.
+        max_tracking_error: a state with ``|q_ref - q|`` above this in any coordinate also ends the episode
+            (``terminated``); ``None`` = no bound. For RL on a system that can tumble: without it, random
+            exploration fills the replay buffer with states no policy recovers from, all of reward ~0.
         observation_noise: ``(q, qdot)`` standard deviations of Gaussian sensor noise added to the observations.
 
     Examples:
@@ -66,6 +69,7 @@ class TrackingEnvBase(EnvBase):
         reward_scales: tuple[float, float] = (0.1, 1.0),
         reward_weights: tuple[float, float] = (1.0, 0.2),
         max_velocity: float = 100.0,
+        max_tracking_error: float | None = None,
         observation_noise: tuple[float, float] = (0.0, 0.0),
         dtype: torch.dtype = torch.float32,
         device: torch.device | str | None = None,
@@ -82,6 +86,9 @@ class TrackingEnvBase(EnvBase):
         self.reward_scales = tuple(float(s) for s in reward_scales)
         self.reward_weights = tuple(float(w) for w in reward_weights)
         self.max_velocity = float(max_velocity)
+        if max_tracking_error is not None and not max_tracking_error > 0:
+            raise ValueError(f"max_tracking_error: expected a positive bound or None, got {max_tracking_error}.")
+        self.max_tracking_error = None if max_tracking_error is None else float(max_tracking_error)
         self.observation_noise = tuple(float(s) for s in observation_noise)
         self._rng = torch.Generator().manual_seed(0)
         low = torch.as_tensor(action_low, dtype=dtype).expand(self.n_dof).clone()
@@ -190,6 +197,9 @@ class TrackingEnvBase(EnvBase):
                 -self.max_velocity, self.max_velocity))
         out = self._observe({"u_applied": u, **extra})
         terminated = diverged.unsqueeze(-1)
+        if self.max_tracking_error is not None:
+            lost = ((out["q_ref"] - self._q).abs() > self.max_tracking_error).any(-1, keepdim=True)
+            terminated = terminated | lost
         truncated = self._steps >= self.horizon
         out.update({
             "reward": self._reward(out),

@@ -11,6 +11,13 @@ env:
   kwargs:                # forwarded to CrazyflieEnv
     tilt_compensation: true  # hover thrust / (cos roll cos pitch), capped at 2x
     start_height: 10.0       # m; no ground plane, the drone cannot reach the ground in 10 s
+    max_tracking_error: 1.0  # rad: an episode ends (terminated) once any angle is this far from its reference
+    # RL baselines only: the reward's attitude / rate scales (rad, rad/s), their weights, and the altitude term
+    # (weight, scale in m). SAC step 20k seed 0: with the defaults [0.1, 1] and no bound the reward stayed ~1e-3
+    # per step (max 1.2) and nothing was learned; with these, reward 0.9 per step and RMSE 0.165 (docs/baselines.md).
+    reward_scales: [0.3, 3.0]
+    reward_weights: [1.0, 0.2]
+    altitude_reward: [0.2, 0.5]
 
 collector:
   total_frames: 100000
