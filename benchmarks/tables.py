@@ -178,9 +178,9 @@ def main() -> None:
         rows = [(a, t, None if f is None else 2000 if args.env == "arm2dof" else 4000, SEED1) for a, t, f, _ in rows
                 if f is None or f == min(ff for aa, tt, ff, _ in rows if ff is not None)]
     runs = args.runs or ROOT / "benchmarks" / "runs" / (args.env + ("-quick" if args.quick else ""))
-    todo = [(a, t, f, s) for a, t, f, seeds in rows for s in seeds
-            if (args.max_frames is None or (f or 0) <= args.max_frames) and (args.algos is None or a in args.algos)
-            and not args.render_only]
+    todo = [] if args.render_only else [
+        (a, t, f, s) for a, t, f, seeds in rows for s in seeds
+        if (args.max_frames is None or (f or 0) <= args.max_frames) and (args.algos is None or a in args.algos)]
     render(args.env, runs, rows, args.quick)
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         for _ in pool.map(lambda job: (_run(args.env, runs, *job, args.quick), render(args.env, runs, rows, args.quick)),

@@ -172,7 +172,7 @@ def test_reward_adds_the_altitude_term(make_env):
 
 
 def test_lost_tracking_terminates_the_episode(make_env):
-    """Full roll torque tips the drone past the bound within a second: terminated (not truncated), data finite."""
+    """Full roll torque tips the drone past the bound within a second: terminated there, not truncated."""
     env = make_env("step", max_tracking_error=1.0)
     td = env.rollout(48, lambda td: td.set("action", torch.tensor([8e-3, 0.0, 0.0])))
     assert td.shape[-1] < 48 and td["next", "terminated"][-1].all() and not td["next", "truncated"].any()
