@@ -175,12 +175,13 @@ def main() -> None:
     args = parser.parse_args()
     rows = TABLES[args.env]["rows"]
     if args.quick:
-        rows = [(a, t, None if f is None else 2000 if args.env == "arm2dof" else 4000, SEED1) for a, t, f, _ in rows
+        rows = [(a, t, None if f is None else 2000, SEED1) for a, t, f, _ in rows
                 if f is None or f == min(ff for aa, tt, ff, _ in rows if ff is not None)]
     runs = args.runs or ROOT / "benchmarks" / "runs" / (args.env + ("-quick" if args.quick else ""))
     todo = [] if args.render_only else [
         (a, t, f, s) for a, t, f, seeds in rows for s in seeds
         if (args.max_frames is None or (f or 0) <= args.max_frames) and (args.algos is None or a in args.algos)]
+    runs.mkdir(parents=True, exist_ok=True)  # the quick table is written there before any run has made it
     render(args.env, runs, rows, args.quick)
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         for _ in pool.map(lambda job: (_run(args.env, runs, *job, args.quick), render(args.env, runs, rows, args.quick)),

@@ -40,7 +40,7 @@ def make_env():
         env.close()
 
 
-def oracle(env, Lambda=25.0, H=3e-4):
+def oracle(env, Lambda=30.0, H=6e-4):  # the gains of configs/env/crazyflie.yaml
     return LyapunovController(
         CrazyflieAttitude.from_urdf(), Lambda=Lambda, H=H, action_low=env.action_low, action_high=env.action_high
     )
@@ -229,7 +229,7 @@ def test_u_applied_reports_rotor_saturation(make_env):
     misses by more than 5 %.
     """
     env = make_env("step", dtype=torch.float64, torque_limit=[0.02, 0.02, 0.01])
-    rollout = env.rollout(env.horizon, oracle(env, H=1e-3))
+    rollout = env.rollout(env.horizon, oracle(env, Lambda=25.0, H=1e-3))
     q, qd, qdd, u = midpoint_samples(rollout)
     commanded = rollout["action"]
     saturated = (u - commanded).abs().max(-1).values > 1e-6
@@ -249,7 +249,7 @@ def test_yaw_is_unwrapped(make_env):
 
 
 # ---------------------------------------------------------------------------------------------- oracle
-# Measured (Lambda = 25, H = 3e-4): step RMSE 0.0552, ITAE 0.691; sine RMSE 0.00058, ITAE 0.0126.
+# Measured (Lambda = 30, H = 6e-4): step RMSE 0.0445, ITAE 0.450; sine RMSE 0.00020, ITAE 0.0079.
 @pytest.mark.parametrize(("trajectory", "max_rmse", "max_itae"), [("step", 0.07, 1.0), ("sine", 0.002, 0.05)])
 def test_oracle_tracks(make_env, trajectory, max_rmse, max_itae):
     env = make_env(trajectory)

@@ -23,10 +23,10 @@ collector:
   total_frames: 100000
   frames_per_batch: 10000
 
-controller:
-  Lambda: 25.0
-  H: 3.0e-4             # about 20x the inertia; 1e-3 already saturates the rotors
-  A: null
+controller:             # chosen on the oracle by benchmarks/gains.py (docs/results.md, "Controller gains"): RMSE
+  Lambda: 30.0          # within 9 % (step) and 34 % (sine) of the grid's best and every grid neighbour as good, while
+  H: 6.0e-4             # Lambda * H >= 0.03 breaks down at 48 Hz (50 / 6e-4: sine RMSE 0.013). 25 / 3e-4 (until
+  A: null               # 2026-12-15) gave 0.055 / 0.00058. A = 1000 moves either figure by under 5 %.
   alpha: [5.0, 0.1, 1.0]
 
 noise:
