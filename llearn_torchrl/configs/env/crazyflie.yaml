@@ -24,9 +24,9 @@ collector:
   frames_per_batch: 10000
 
 controller:             # chosen on the oracle by benchmarks/gains.py (docs/results.md, "Controller gains"): RMSE
-  Lambda: 30.0          # within 9 % (step) and 34 % (sine) of the grid's best and every grid neighbour as good, while
-  H: 6.0e-4             # Lambda * H >= 0.03 breaks down at 48 Hz (50 / 6e-4: sine RMSE 0.013). 25 / 3e-4 (until
-  A: null               # 2026-12-15) gave 0.055 / 0.00058. A = 1000 moves either figure by under 5 %.
+  Lambda: 30.0          # within 9 % (step) and 34 % (sine) of the grid's best, every grid neighbour within 1.5x of
+  H: 6.0e-4             # it, while Lambda * H >= 0.03 breaks down at 48 Hz (50 / 6e-4: sine RMSE 0.013). 25 / 3e-4
+  A: null               # (until 2026-12-15) gave 0.055 / 0.00058. A = 1000 moves either figure by under 5 %.
   alpha: [5.0, 0.1, 1.0]
 
 noise:
