@@ -7,6 +7,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 from tensordict import TensorDictBase  # noqa: E402
 
 
@@ -27,6 +28,7 @@ def plot_tracking(rollouts: dict[str, TensorDictBase], path: str | os.PathLike, 
     ref = first["next", "q_ref"].numpy()
     for i in range(n):
         axes[i].plot(t, ref[:, i], "k--", lw=1.5, label="Target")
+    e_max = 0.0
     for label, ro in rollouts.items():
         tt = ro["next", "time"].squeeze(-1).numpy()
         q = ro["next", "q"].numpy()
@@ -34,6 +36,8 @@ def plot_tracking(rollouts: dict[str, TensorDictBase], path: str | os.PathLike, 
             axes[i].plot(tt, q[:, i], lw=1.0, label=label)
         e = (ro["next", "q"] - ro["next", "q_ref"]).norm(dim=-1).numpy()
         axes[n].plot(tt, e, lw=1.0, label=label)
+        finite = e[np.isfinite(e)]
+        e_max = max(e_max, float(finite.max())) if finite.size else e_max
     for i in range(n):
         axes[i].set_ylabel(f"{names[i]} [rad]")
         # keep the reference readable when a method diverges (its error still shows in the last panel)
@@ -44,6 +48,8 @@ def plot_tracking(rollouts: dict[str, TensorDictBase], path: str | os.PathLike, 
     axes[n].set_ylabel("e [rad]")
     axes[n].set_xlabel("t [s]")
     axes[n].set_yscale("log")
+    if e_max > 0:  # an exact model's error falls to 1e-16 between steps; six decades keep the others readable
+        axes[n].set_ylim(bottom=max(axes[n].get_ylim()[0], 1e-6 * e_max))
     if title:
         axes[0].set_title(title)
     fig.tight_layout()
