@@ -80,11 +80,9 @@ def main() -> None:
         lines.append(f"| {lam:g} | {h:g} | {'-' if a is None else f'{a:g}'} | " + " | ".join(cells)
                      + (" | shipped |" if (lam, h, a) == shipped else " | |"))
     markdown = "\n".join(lines)
-    if args.quick:
-        print(markdown)
-    else:
+    if not args.quick:  # a smoke check is printed, never written into the results page
         write_section(f"gains-{args.env}", markdown, {"results": results})
-        print(markdown)
+    print(markdown)
 
 
 if __name__ == "__main__":
