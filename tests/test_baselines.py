@@ -162,3 +162,43 @@ def test_resume_true_continues_a_baseline_from_its_state(tmp_path, algo):
     again = _train(tmp_path, "+env=arm2dof", f"algo={algo}", *tiny, "resume=true")
     assert again["samples"] == first["samples"] == 96
     assert again["train_time_s"] == pytest.approx(first["train_time_s"], rel=0.5)
+
+
+def test_interrupted_sb3_run_keeps_its_progress_log(tmp_path):
+    """SB3 reopens progress.csv with "w+": a resumed run must keep the rows up to its checkpoint, and none past it."""
+    import csv
+    import shutil
+
+    from llearn_torchrl.baselines.sb3 import train_sb3
+
+    # a tight error bound ends the random warm-up's episodes within a few steps, so SB3 logs rows in 96 steps
+    kwargs = dict(env_name="arm2dof", trajectory="quintic", env_kwargs={"max_tracking_error": 0.02}, total_frames=144,
+                  learning_starts=48, batch_size=32, net_arch=[16], log_dir=tmp_path, checkpoint_every=48)
+    first = {}
+
+    class Killed(Exception):
+        pass
+
+    def kill_at_96(state):  # as if killed just before the 96-step checkpoint: the 48-step one is the last on disk
+        if state["frames"] == 48:
+            first.update(state)
+            for name in ("sb3_state.zip", "sb3_replay.pkl"):
+                shutil.copy(tmp_path / name, tmp_path / f"at48-{name}")
+        if state["frames"] == 96:
+            for name in ("sb3_state.zip", "sb3_replay.pkl"):
+                shutil.move(tmp_path / f"at48-{name}", tmp_path / name)
+            raise Killed
+
+    def logged_steps():
+        with (tmp_path / "sb3" / "progress.csv").open() as f:
+            return [int(row["time/total_timesteps"]) for row in csv.DictReader(f)]
+
+    with pytest.raises(Killed):
+        train_sb3("td3", **kwargs, on_checkpoint=kill_at_96)
+    before = logged_steps()
+    kept = [s for s in before if s <= 48]
+    assert kept and len(kept) < len(before), f"expected rows on both sides of the 48-step checkpoint, got {before}"
+    run = train_sb3("td3", **kwargs, resume_state=first)
+    after = logged_steps()
+    assert run.summary["samples"] == 144 and after[:len(kept)] == kept
+    assert after == sorted(after) and len(set(after)) == len(after) and after[-1] > 96

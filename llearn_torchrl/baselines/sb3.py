@@ -8,6 +8,7 @@ TorchRL agents. No tensorboard: SB3 logs CSV under the run directory when asked 
 """
 from __future__ import annotations
 
+import csv
 import os
 import time
 from collections.abc import Callable
@@ -108,9 +109,7 @@ def train_sb3(algo: str, *, env_name: str, trajectory: str, env_kwargs: dict | N
         model.load_replay_buffer(Path(log_dir) / _REPLAY_FILE)
         elapsed = float(resume_state["train_time_s"])
     if log_dir is not None:
-        from stable_baselines3.common.logger import configure
-
-        model.set_logger(configure(str(Path(log_dir) / "sb3"), ["csv"]))
+        model.set_logger(_csv_logger(Path(log_dir) / "sb3", None if resume_state is None else int(model.num_timesteps)))
     start = time.perf_counter()
     callback = None
     if checkpoint_every:
@@ -132,6 +131,30 @@ def train_sb3(algo: str, *, env_name: str, trajectory: str, env_kwargs: dict | N
 
 
 _MODEL_FILE, _REPLAY_FILE = "sb3_state.zip", "sb3_replay.pkl"
+
+
+def _csv_logger(folder: Path, resumed_at: int | None):
+    """SB3's CSV logger on ``folder/progress.csv``, continuing the rows of the run resumed at ``resumed_at`` steps.
+
+    SB3 reopens ``progress.csv`` with ``"w+"``, which would erase the log of the steps before the checkpoint; the rows
+    logged after it are dropped instead, since those steps are collected again.
+    """
+    from stable_baselines3.common.logger import CSVOutputFormat, Logger
+
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "progress.csv"
+    lines = path.read_text().splitlines(keepends=True) if resumed_at is not None and path.is_file() else []
+    keys = next(csv.reader(lines[:1]), [])
+    if "time/total_timesteps" in keys:
+        col = keys.index("time/total_timesteps")
+        lines = lines[:1] + [line for line, row in zip(lines[1:], csv.reader(lines[1:]))
+                             if len(row) > col and row[col] and float(row[col]) <= resumed_at]
+    fmt = CSVOutputFormat(str(path))
+    if keys:
+        fmt.keys = keys
+        fmt.file.writelines(lines)
+        fmt.file.flush()
+    return Logger(folder=str(folder), output_formats=[fmt])
 
 
 def _checkpoint_callback(log_dir: Path, every: int, clock: Callable[[], float], on_checkpoint):
