@@ -115,7 +115,8 @@ def _render(env: str, runs: Path, rows, quick: bool) -> None:
              f"Command: `{command()}` — {stamp()} — {machine()}."
              + (" QUICK MODE: tiny budgets, not the real figures." if quick else ""),
              "Mean ± standard deviation over the seeds listed; time = collection + training (the paper's). "
-             "'not run yet' rows are part of the table but have not been run on this machine yet.", "",
+             "'not run yet' rows are part of the table but have not been run on this machine yet. The paper's SAC and "
+             "TD3 are SB3's, so its figures stand beside both implementations.", "",
              "| Method | Trajectory | Samples | Seeds | RMSE | ITAE | Time (s) | paper RMSE / ITAE / time |",
              "|---|---|---|---|---|---|---|---|"]
     data = {}
@@ -123,7 +124,7 @@ def _render(env: str, runs: Path, rows, quick: bool) -> None:
         results = [json.loads((runs / _key(algo, traj, frames, s) / "eval.json").read_text()) for s in seeds
                    if (runs / _key(algo, traj, frames, s) / "eval.json").exists()]
         data[_key(algo, traj, frames, "all")] = results
-        paper = spec["paper"].get((algo, traj, frames), ("-", "-", "-"))
+        paper = spec["paper"].get((algo.removeprefix("sb3_"), traj, frames), ("-", "-", "-"))
         done = f"{len(results)}/{len(seeds)}" + (" (one seed)" if len(seeds) == 1 and algo not in ("oracle",) else "")
         lines.append(f"| {NAMES[algo]} | {traj} | {frames or '-'} | {done} | {_stats([r['rmse'] for r in results])} | "
                      f"{_stats([r['itae'] for r in results])} | {_stats([r['train_time_s'] for r in results])} | "
