@@ -169,7 +169,7 @@ def test_interrupted_sb3_run_keeps_its_progress_log(tmp_path):
     import csv
     import shutil
 
-    from llearn_torchrl.baselines.sb3 import train_sb3
+    from llearn_torchrl.baselines.sb3 import _MODEL_FILE, _REPLAY_FILE, train_sb3
 
     # a tight error bound ends the random warm-up's episodes within a few steps, so SB3 logs rows in 96 steps
     kwargs = dict(env_name="arm2dof", trajectory="quintic", env_kwargs={"max_tracking_error": 0.02}, total_frames=144,
@@ -182,10 +182,10 @@ def test_interrupted_sb3_run_keeps_its_progress_log(tmp_path):
     def kill_at_96(state):  # as if killed just before the 96-step checkpoint: the 48-step one is the last on disk
         if state["frames"] == 48:
             first.update(state)
-            for name in ("sb3_state.zip", "sb3_replay.pkl"):
+            for name in (_MODEL_FILE, _REPLAY_FILE):
                 shutil.copy(tmp_path / name, tmp_path / f"at48-{name}")
         if state["frames"] == 96:
-            for name in ("sb3_state.zip", "sb3_replay.pkl"):
+            for name in (_MODEL_FILE, _REPLAY_FILE):
                 shutil.move(tmp_path / f"at48-{name}", tmp_path / name)
             raise Killed
 
