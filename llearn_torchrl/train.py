@@ -122,22 +122,23 @@ def _run_baseline(cfg: DictConfig, out_dir: Path, logger) -> dict:
     if name == "pid":  # a DE run takes minutes and keeps no partial state worth saving: resume=true reruns it
         extra = {"logger": logger}
     else:
-        config, interval = OmegaConf.to_container(cfg, resolve=True), int(cfg.checkpoint_interval)
-        path = out_dir / STATE_FILE
+        config, path, resume = OmegaConf.to_container(cfg, resolve=True), out_dir / STATE_FILE, _resume_state(cfg, out_dir)
+        every = int(checkpoint_every) if int(cfg.checkpoint_interval) > 0 else 0
         if name.startswith("sb3_"):
-            extra = {**budget, "log_dir": out_dir, "resume_state": _resume_state(cfg, out_dir),
-                     "checkpoint_every": checkpoint_every if interval > 0 else 0,
+            extra = {**budget, "log_dir": out_dir, "resume_state": resume, "checkpoint_every": every,
                      "on_checkpoint": lambda state: save_atomic({"config": config, "trainer": state}, path)}
         else:
-            batches = {"n": 0}
+            # in frames, not batches: a state holds the whole preallocated replay buffer (~130 MB at 1e6
+            # transitions), and saving it after every 200-frame batch cost about a tenth of a Crazyflie run's time
+            saved = {"frames": resume["frames"] if resume else 0}
 
-            def on_batch(get_state):  # every checkpoint_interval collection batches
-                batches["n"] += 1
-                if interval > 0 and batches["n"] % interval == 0:
+            def on_batch(frames, get_state):
+                if every > 0 and (frames // every > saved["frames"] // every or frames >= budget["total_frames"]):
                     save_atomic({"config": config, "trainer": get_state()}, path)
+                    saved["frames"] = frames
 
-            extra = {**budget, "num_envs": int(cfg.env.num_envs), "logger": logger,
-                     "resume_state": _resume_state(cfg, out_dir), "on_batch": on_batch}
+            extra = {**budget, "num_envs": int(cfg.env.num_envs), "logger": logger, "resume_state": resume,
+                     "on_batch": on_batch}
     run_ = BASELINES[name](**common, **extra, **algo)
     metrics, rollout = evaluate_tracking(run_.eval_env, run_.policy)
     _save_rollout(rollout, out_dir)
@@ -182,6 +183,11 @@ def _save_rollout(rollout, out_dir: Path) -> None:
 _SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "iterations", "iteration", "updates")
 
 
+def _settings(group: dict) -> dict:
+    """A config group less how often the run saves: a resumed run may save at another cadence."""
+    return {k: v for k, v in group.items() if k != "checkpoint_every"}
+
+
 def _resume_state(cfg: DictConfig, out_dir: Path) -> dict | None:
     if not cfg.resume:
         return None
@@ -194,7 +200,7 @@ def _resume_state(cfg: DictConfig, out_dir: Path) -> dict | None:
     state = torch.load(path, map_location="cpu", weights_only=False)
     saved = state["config"]
     for key in ("env", "collector", "algo"):
-        if saved[key] != OmegaConf.to_container(cfg[key], resolve=True):
+        if _settings(saved[key]) != _settings(OmegaConf.to_container(cfg[key], resolve=True)):
             raise ValueError(f"resume: the run in {str(out_dir)!r} was started with a different {key!r} configuration.")
     return state["trainer"]
 

@@ -137,17 +137,39 @@ def test_interrupted_torchrl_run_resumes_without_repeating_a_sample():
     class Interrupted(Exception):
         pass
 
-    def stop_after_two(get_state):
+    def stop_after_two(frames, get_state):
         saved.update(get_state())
-        if saved["frames"] == 96:
+        assert saved["frames"] == frames
+        if frames == 96:
             raise Interrupted
 
     with pytest.raises(Interrupted):
         train_rl("sac", **kwargs, on_batch=stop_after_two)
     seen = []
-    run = train_rl("sac", **kwargs, resume_state=dict(saved), on_batch=lambda get: seen.append(get()["frames"]))
+    run = train_rl("sac", **kwargs, resume_state=dict(saved), on_batch=lambda frames, get: seen.append(frames))
     assert seen == [144, 192] and run.summary["samples"] == 192
     assert run.summary["updates"] == 192  # utd 1 from the first batch on: the 48 random frames fill one batch
+
+
+def test_torchrl_state_is_saved_every_checkpoint_every_frames_and_at_the_end(tmp_path, monkeypatch):
+    """A state holds the whole replay buffer: it is written when a multiple of algo.checkpoint_every frames is
+    crossed and after the last batch, not after every 48-frame batch; a resume may change the cadence."""
+    from hydra import compose, initialize_config_dir
+
+    import llearn_torchrl.train as train
+
+    saves, save = [], train.save_atomic
+    monkeypatch.setattr(train, "save_atomic", lambda obj, path: (saves.append((Path(path).name, obj.get("trainer", {})
+                                                                                 .get("frames"))), save(obj, path)))
+    overrides = ["+env=arm2dof", "algo=td3", *BASE, *TINY["td3"], "collector.total_frames=240", "logger=none",
+                 "plot=false"]
+    with initialize_config_dir(str(ROOT / "llearn_torchrl" / "configs"), version_base="1.3"):
+        train.run(compose("config", overrides=[*overrides, "algo.checkpoint_every=100"]), tmp_path)
+        assert saves == [("state.pt", 144), ("state.pt", 240), ("checkpoint.pt", None)]
+        (tmp_path / "eval.json").unlink()
+        saves.clear()
+        again = train.run(compose("config", overrides=[*overrides, "algo.checkpoint_every=50", "resume=true"]), tmp_path)
+    assert again["samples"] == 240 and saves == [("checkpoint.pt", None)]  # nothing left to collect
 
 
 @pytest.mark.parametrize("algo", ["td3", "sb3_td3"])

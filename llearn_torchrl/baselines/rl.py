@@ -199,7 +199,7 @@ def _step(optimizers, loss_value: torch.Tensor, module: nn.Module, grad_clip: fl
 def train_off_policy(agent: OffPolicyAgent, collector: Collector, replay_buffer: TensorDictReplayBuffer, *,
                      init_random_frames: int, utd_ratio: float = 1.0, eval_env: EnvBase | None = None,
                      eval_interval: int = 0, logger=None, progress: bool = True, state: dict | None = None,
-                     on_batch: Callable[[Callable[[], dict]], None] | None = None) -> dict:
+                     on_batch: Callable[[int, Callable[[], dict]], None] | None = None) -> dict:
     """The shared off-policy loop: collect a batch, store it, then ``utd_ratio`` updates per collected frame.
 
     Updates start once ``init_random_frames`` frames (collected with uniform random actions by the collector) are
@@ -207,8 +207,9 @@ def train_off_policy(agent: OffPolicyAgent, collector: Collector, replay_buffer:
     logged under ``eval/``; it is not counted in ``train_time_s``. Returns ``samples``, ``updates`` and the times.
 
     ``state`` (from a previous run's ``on_batch``) restores the networks, optimisers, replay buffer, counters, times
-    and RNG; the ``collector`` then covers only the frames still to collect. ``on_batch(get_state)`` is called after
-    every batch, ``get_state()`` returning that resumable state.
+    and RNG; the ``collector`` then covers only the frames still to collect. ``on_batch(frames, get_state)`` is called after
+    every batch with the frames collected so far (a resumed run's included), ``get_state()`` returning that resumable
+    state.
     """
     if utd_ratio <= 0:
         raise ValueError(f"utd_ratio: expected > 0 updates per collected frame, got {utd_ratio}.")
@@ -255,7 +256,7 @@ def train_off_policy(agent: OffPolicyAgent, collector: Collector, replay_buffer:
             for name, value in {**record, **{f"time/{k}": v for k, v in timer.totals.items()}}.items():
                 logger.log_scalar(name, value, step=frames)
         if on_batch is not None:
-            on_batch(get_state)
+            on_batch(frames, get_state)
         bar.update(data.numel())
         bar.set_postfix(reward=f"{record['train/reward']:.3f}", **({"rmse": f"{record['eval/rmse']:.4g}"}
                                                                    if "eval/rmse" in record else {}))
@@ -277,7 +278,7 @@ def train_rl(algo: str, *, env_name: str, trajectory: str, env_kwargs: dict | No
              total_frames: int, frames_per_batch: int, init_random_frames: int, utd_ratio: float = 1.0,
              batch_size: int = 256, buffer_size: int = 1_000_000, eval_interval: int = 0, logger=None,
              progress: bool = True, resume_state: dict | None = None,
-             on_batch: Callable[[Callable[[], dict]], None] | None = None, **agent_kwargs) -> BaselineRun:
+             on_batch: Callable[[int, Callable[[], dict]], None] | None = None, **agent_kwargs) -> BaselineRun:
     """Build and train a TorchRL ``sac`` or ``td3`` agent on ``env_name``/``trajectory``; see ``configs/algo/``.
 
     ``agent_kwargs`` go to :func:`make_sac` / :func:`make_td3`. The sample budget ``total_frames`` counts control steps

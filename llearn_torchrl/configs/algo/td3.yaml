@@ -7,6 +7,7 @@ init_random_frames: 1000   # uniform random actions before the first update (sot
 utd_ratio: 1.0             # critic updates per collected frame
 batch_size: 256            # transitions per gradient update
 buffer_size: 1000000       # replay capacity (uniform sampling)
+checkpoint_every: 10000    # frames between saves of state.pt, and after the last batch (checkpoint_interval > 0)
 eval_interval: 0           # frames between logged deterministic tracking tests (0 = only the final one)
 hidden_sizes: [256, 256]   # MLP hidden layers of the actor and of each of the two Q nets
 activation: relu           # relu | tanh | elu
