@@ -131,7 +131,7 @@ def _render(env: str, runs: Path, rows, quick: bool) -> None:
                      f"{paper[0]} / {paper[1]} / {paper[2]} |")
     lines += ["", "Samples SAC and TD3 need before every seed is at or below L-Learning's mean RMSE "
               "(within this table's budgets):"]
-    figures = ["", "Every method against the reference (seed 0, each method's largest budget run; Figs. 3-4 of the paper):", ""]
+    images = []
     for traj in spec["trajectories"]:
         ref = [r["rmse"] for (a, t, f, _s) in rows if a == "llearn" and t == traj for r in data[_key(a, t, f, "all")]]
         if not ref:
@@ -158,9 +158,10 @@ def _render(env: str, runs: Path, rows, quick: bool) -> None:
             name = f"overlay_{env}_{traj}.png"
             plot_tracking(plot, (runs if quick else ROOT / "docs") / name,
                           title=f"{env} / {traj}: every method, seed 0, largest budget")
-            figures += [f"![{env} / {traj}: every method against the reference]({name})", ""]
-    if len(figures) > 3:
-        lines += figures[:-1]
+            images.append(f"![{env} / {traj}: every method against the reference]({name})")
+    if images:
+        lines += ["", "Every method against the reference (seed 0, each method's largest budget run; Figs. 3-4 of the paper):",
+                  *(line for image in images for line in ("", image))]
     if quick:  # a smoke check of the script: printed, never written into the results page
         (runs / "table.md").write_text("\n".join(lines))
     else:

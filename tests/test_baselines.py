@@ -159,8 +159,12 @@ def test_torchrl_state_is_saved_every_checkpoint_every_frames_and_at_the_end(tmp
     import llearn_torchrl.train as train
 
     saves, save = [], train.save_atomic
-    monkeypatch.setattr(train, "save_atomic", lambda obj, path: (saves.append((Path(path).name, obj.get("trainer", {})
-                                                                                 .get("frames"))), save(obj, path)))
+
+    def recording_save(obj, path):
+        saves.append((Path(path).name, obj.get("trainer", {}).get("frames")))
+        save(obj, path)
+
+    monkeypatch.setattr(train, "save_atomic", recording_save)
     overrides = ["+env=arm2dof", "algo=td3", *BASE, *TINY["td3"], "collector.total_frames=240", "logger=none",
                  "plot=false"]
     with initialize_config_dir(str(ROOT / "llearn_torchrl" / "configs"), version_base="1.3"):

@@ -207,9 +207,9 @@ def train_off_policy(agent: OffPolicyAgent, collector: Collector, replay_buffer:
     logged under ``eval/``; it is not counted in ``train_time_s``. Returns ``samples``, ``updates`` and the times.
 
     ``state`` (from a previous run's ``on_batch``) restores the networks, optimisers, replay buffer, counters, times
-    and RNG; the ``collector`` then covers only the frames still to collect. ``on_batch(frames, get_state)`` is called after
-    every batch with the frames collected so far (a resumed run's included), ``get_state()`` returning that resumable
-    state.
+    and RNG; the ``collector`` then covers only the frames still to collect. ``on_batch(frames, get_state)`` is
+    called after every batch with the frames collected so far (a resumed run's included), ``get_state()`` returning
+    that resumable state.
     """
     if utd_ratio <= 0:
         raise ValueError(f"utd_ratio: expected > 0 updates per collected frame, got {utd_ratio}.")

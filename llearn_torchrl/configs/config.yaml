@@ -8,7 +8,7 @@ seed: 0              # torch / env seed; the same seed on the same machine repro
 progress: true       # progress bar on stderr
 plot: true           # write tracking.png (Fig. 3 / Fig. 4 style)
 threads: 1           # torch intra-op threads (1 is fastest for these small networks on a 2-core machine)
-checkpoint_interval: 1  # write state.pt (atomically) every N iterations; 0 = never
+checkpoint_interval: 1  # write state.pt (atomically) every N iterations; 0 = never (baselines: on/off, algo.checkpoint_every sets when)
 resume: false        # continue the run in hydra.run.dir from its state.pt (same overrides)
 
 hydra:
