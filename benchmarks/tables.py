@@ -3,12 +3,16 @@
 Every row is a real run of ``python -m llearn_torchrl.train`` in its own directory under ``--runs``; a row whose
 ``eval.json`` exists is not run again and one interrupted with a ``state.pt`` continues from it (``resume=true``), so
 a long table is finished across several sittings (``--max-frames`` runs the cheap rows first). The table is
-rewritten in docs/results.md after every finished run, rows not yet run marked.
+rewritten in docs/results.md after every finished run, rows not yet run marked. Each finished run's figures are kept in
+benchmarks/results/table-ENV.json and its seed-0 tracking rollout under benchmarks/results/rollouts/ENV/, both
+committed, so a checkout without the run directories (a fresh clone, another machine) renders the same table and
+plots, and adds new runs to them.
 
     python benchmarks/tables.py --env arm2dof --jobs 2                  # the full arm table
     python benchmarks/tables.py --env arm2dof --max-frames 10000        # only the rows up to 10k samples
     python benchmarks/tables.py --env crazyflie --quick                 # smoke check: tiny budgets, one seed
     python benchmarks/tables.py --env arm2dof --render-only             # rewrite the table from finished runs
+    python benchmarks/tables.py --env crazyflie --only-missing          # run only the rows not recorded yet
 """
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -23,6 +28,7 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import _report
 import torch
 from _report import ROOT, command, machine, mean_std, stamp, write_section
 from tensordict import TensorDict
@@ -109,8 +115,38 @@ def render(env: str, runs: Path, rows, quick: bool) -> None:
         _render(env, runs, rows, quick)
 
 
+def _recorded(env: str) -> dict:
+    """Run key -> the eval.json the results page was last written from (empty if it has not been written)."""
+    path = _report.RESULTS_DIR / f"table-{env}.json"
+    if not path.exists():
+        return {}
+    data = json.loads(path.read_text())["runs"]
+    return {row.removesuffix("-sall") + f"-s{r['seed']}": r for row, results in data.items() for r in results}
+
+
+def _result(runs: Path, key: str, recorded: dict) -> dict | None:
+    path = runs / key / "eval.json"
+    return json.loads(path.read_text()) if path.exists() else recorded.get(key)
+
+
+def _rollout(runs: Path, store: Path | None, key: str) -> Path | None:
+    """A run's tracking rollout: from its run directory (copied into ``store`` to keep), else the kept copy."""
+    path = runs / key / "rollout.pt"
+    if store is None:
+        return path if path.exists() else None
+    kept = store / f"{key}.pt"
+    if path.exists():
+        store.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(path, kept)
+    return kept if kept.exists() else None
+
+
 def _render(env: str, runs: Path, rows, quick: bool) -> None:
     spec = TABLES[env]
+    # a quick table is a smoke check of tiny budgets: it neither reads nor keeps the real table's runs
+    recorded = {} if quick else _recorded(env)
+    store = None if quick else _report.RESULTS_DIR / "rollouts" / env
+    docs = runs if quick else _report.RESULTS_MD.parent
     lines = [f"## Table: {env} — every method side by side (issue 4)", "",
              f"Command: `{command()}` — {stamp()} — {machine()}."
              + (" QUICK MODE: tiny budgets, not the real figures." if quick else ""),
@@ -121,8 +157,7 @@ def _render(env: str, runs: Path, rows, quick: bool) -> None:
              "|---|---|---|---|---|---|---|---|"]
     data = {}
     for algo, traj, frames, seeds in rows:
-        results = [json.loads((runs / _key(algo, traj, frames, s) / "eval.json").read_text()) for s in seeds
-                   if (runs / _key(algo, traj, frames, s) / "eval.json").exists()]
+        results = [r for r in (_result(runs, _key(algo, traj, frames, s), recorded) for s in seeds) if r is not None]
         data[_key(algo, traj, frames, "all")] = results
         paper = spec["paper"].get((algo.removeprefix("sb3_"), traj, frames), ("-", "-", "-"))
         done = f"{len(results)}/{len(seeds)}" + (" (one seed)" if len(seeds) == 1 and algo not in ("oracle",) else "")
@@ -143,29 +178,37 @@ def _render(env: str, runs: Path, rows, quick: bool) -> None:
             if budgets:
                 lines.append(f"- {traj}, {NAMES[algo]}: " + (f"{reached[0]} samples" if reached else
                              f"not reached within {budgets[-1]} samples (L-Learning {target:.4g})"))
-        largest = {}  # each method's largest budget already run on this trajectory, seed 0
+        largest = {}  # each method's largest budget on this trajectory whose seed-0 rollout is at hand
         for algo, t, frames, seeds in rows:
-            done = (runs / _key(algo, t, frames, seeds[0]) / "rollout.pt").exists()
-            if t == traj and done and (algo not in largest or (frames or 0) > (largest[algo][0] or 0)):
-                largest[algo] = (frames, seeds[0])
-        plot = {}
-        for algo, (frames, seed) in largest.items():
-            path = runs / _key(algo, traj, frames, seed) / "rollout.pt"
-            if path.exists():
-                label = NAMES[algo].strip("*") + (f" {frames}" if frames else "")
-                plot[label] = TensorDict(torch.load(path, weights_only=False))
-        if plot:
-            name = f"overlay_{env}_{traj}.png"
-            plot_tracking(plot, (runs if quick else ROOT / "docs") / name,
-                          title=f"{env} / {traj}: every method, seed 0, largest budget")
+            path = _rollout(runs, store, _key(algo, t, frames, seeds[0])) if t == traj else None
+            if path is not None and (algo not in largest or (frames or 0) > (largest[algo][0] or 0)):
+                largest[algo] = (frames, path)
+        name = f"overlay_{env}_{traj}.png"
+        finished = {a for (a, t, f, _s) in rows if t == traj and data[_key(a, t, f, "all")]}
+        if finished - set(largest) and (docs / name).exists():
+            # redrawing now would drop methods from the figure: keep it until their rollouts are at hand again
+            print(f"{name} kept: no seed-0 rollout at hand for {sorted(finished - set(largest))}", file=sys.stderr)
+        elif largest:
+            plot = {NAMES[algo].strip("*") + (f" {frames}" if frames else ""): TensorDict(torch.load(path, weights_only=False))
+                    for algo, (frames, path) in largest.items()}
+            plot_tracking(plot, docs / name, title=f"{env} / {traj}: every method, seed 0, largest budget")
+        if (docs / name).exists():
             images.append(f"![{env} / {traj}: every method against the reference]({name})")
     if images:
-        lines += ["", "Every method against the reference (seed 0, each method's largest budget run; Figs. 3-4 of the paper):",
+        lines += ["", "Every method against the reference (seed 0, each method's largest budget whose rollout was at hand "
+                  "when the figure was drawn: the legend gives each budget; Figs. 3-4 of the paper):",
                   *(line for image in images for line in ("", image))]
     if quick:  # a smoke check of the script: printed, never written into the results page
         (runs / "table.md").write_text("\n".join(lines))
     else:
         write_section(f"table-{env}", "\n".join(lines), {"runs": data})
+
+
+def _todo(rows, max_frames: int | None, algos: list[str] | None, skip) -> list[tuple]:
+    """The (algo, trajectory, frames, seed) runs to do: within ``max_frames`` and ``algos``, less the ``skip`` keys."""
+    return [(a, t, f, s) for a, t, f, seeds in rows for s in seeds
+            if (max_frames is None or (f or 0) <= max_frames) and (algos is None or a in algos)
+            and _key(a, t, f, s) not in skip]
 
 
 def main() -> None:
@@ -177,22 +220,24 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=1)
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--render-only", action="store_true", help="rewrite the table from the runs already done")
+    parser.add_argument("--only-missing", action="store_true",
+                        help="skip the rows recorded in benchmarks/results/table-ENV.json even where their run "
+                             "directories are gone (finish a table on a fresh checkout instead of rerunning it)")
     args = parser.parse_args()
     rows = TABLES[args.env]["rows"]
     if args.quick:
         rows = [(a, t, None if f is None else 2000, SEED1) for a, t, f, _ in rows
                 if f is None or f == min(ff for aa, tt, ff, _ in rows if ff is not None)]
     runs = args.runs or ROOT / "benchmarks" / "runs" / (args.env + ("-quick" if args.quick else ""))
-    todo = [] if args.render_only else [
-        (a, t, f, s) for a, t, f, seeds in rows for s in seeds
-        if (args.max_frames is None or (f or 0) <= args.max_frames) and (args.algos is None or a in args.algos)]
+    skip = _recorded(args.env) if args.only_missing and not args.quick else {}
+    todo = [] if args.render_only else _todo(rows, args.max_frames, args.algos, skip)
     runs.mkdir(parents=True, exist_ok=True)  # the quick table is written there before any run has made it
     render(args.env, runs, rows, args.quick)
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         for _ in pool.map(lambda job: (_run(args.env, runs, *job, args.quick), render(args.env, runs, rows, args.quick)),
                           todo):
             pass
-    print((runs / "table.md").read_text() if args.quick else (ROOT / "docs" / "results.md").read_text())
+    print((runs / "table.md").read_text() if args.quick else _report.RESULTS_MD.read_text())
 
 
 if __name__ == "__main__":
