@@ -1,8 +1,11 @@
+import json
 import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
+
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -29,10 +32,6 @@ def test_gain_grid_quick_prints_its_table():
 
 
 def _fake_run(runs: Path, key: str, rmse: float, rollout: bool) -> None:
-    import json
-
-    import torch
-
     algo, traj, frames, seed = key.rsplit("-", 3)
     (runs / key).mkdir(parents=True)
     (runs / key / "eval.json").write_text(json.dumps({"env": "arm2dof", "trajectory": traj, "algo": algo,
