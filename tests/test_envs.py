@@ -138,7 +138,7 @@ def test_gymnasium_registration_passes_checker():
 
 @pytest.mark.parametrize("payload", [0.0, 0.5])
 def test_arm_closed_form_forward_dynamics_matches_the_generic_solve(payload):
-    from llearn_torchrl.envs.rigid_body import LagrangianSystem
+    from llearn_torchrl.systems import LagrangianSystem
 
     torch.manual_seed(0)
     arm = TwoLinkArm(payload=payload)

@@ -8,9 +8,10 @@ from llearn_torchrl.envs.crazyflie import (
     crazyflie_trajectory,
 )
 from llearn_torchrl.envs.gym import TrackingGymEnv, register_envs
-from llearn_torchrl.envs.rigid_body import LagrangianSystem, RigidBodyTrackingEnv, TwoLinkArm
+from llearn_torchrl.envs.rigid_body import RigidBodyTrackingEnv, TwoLinkArm
 from llearn_torchrl.envs.tracking import TrackingEnvBase
 from llearn_torchrl.envs.trajectories import QuinticTrajectory, SineTrajectory, StepTrajectory, Trajectory
+from llearn_torchrl.systems import LagrangianSystem  # re-exported: the protocol lives in llearn_torchrl.systems
 
 __all__ = [
     "CRAZYFLIE_TRAJECTORIES", "CrazyflieAttitude", "CrazyflieEnv", "CrazyflieParameters", "crazyflie_trajectory",

@@ -26,9 +26,9 @@ from pathlib import Path
 import pybullet as p
 import torch
 
-from llearn_torchrl.envs.rigid_body import LagrangianSystem
 from llearn_torchrl.envs.tracking import TrackingEnvBase
 from llearn_torchrl.envs.trajectories import SineTrajectory, StepTrajectory, Trajectory
+from llearn_torchrl.systems import LagrangianSystem
 
 CRAZYFLIE_TRAJECTORIES = ("step", "sine")
 CF2X_URDF = Path(__file__).resolve().parent / "assets" / "cf2x.urdf"

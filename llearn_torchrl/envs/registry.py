@@ -3,8 +3,9 @@ from __future__ import annotations
 
 from llearn_torchrl.envs.arm2dof import ARM_TRAJECTORIES, Arm2DOFEnv
 from llearn_torchrl.envs.crazyflie import CRAZYFLIE_TRAJECTORIES, CrazyflieAttitude, CrazyflieEnv
-from llearn_torchrl.envs.rigid_body import LagrangianSystem, TwoLinkArm
+from llearn_torchrl.envs.rigid_body import TwoLinkArm
 from llearn_torchrl.envs.tracking import TrackingEnvBase
+from llearn_torchrl.systems import LagrangianSystem
 
 
 def _arm(trajectory: str, batch_size, **kwargs) -> TrackingEnvBase:

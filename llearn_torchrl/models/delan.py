@@ -25,7 +25,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.func import grad, jacfwd, vmap
 
-from llearn_torchrl.envs.rigid_body import LagrangianSystem
+from llearn_torchrl.systems import LagrangianSystem
 
 # activation and its derivative, the latter from the pre-activation z and the output a (tanh' = 1 - a^2 reuses a;
 # addcmul, since a Python scalar minus a float32 tensor costs an extra conversion op)

@@ -29,7 +29,7 @@ from torch import nn
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Compose, EnvBase, InitTracker, TensorDictPrimer, TransformedEnv
 
-from llearn_torchrl.envs.rigid_body import LagrangianSystem
+from llearn_torchrl.systems import LagrangianSystem
 
 _STATE_KEYS = ("q", "qdot", "q_ref", "qdot_ref", "qddot_ref")
 

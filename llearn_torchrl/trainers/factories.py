@@ -13,10 +13,10 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
-from llearn_torchrl.envs.rigid_body import LagrangianSystem
 from llearn_torchrl.models.delan import DeLaN
 from llearn_torchrl.modules.controller import LyapunovController
 from llearn_torchrl.modules.exploration import AnnealedGaussianNoise
+from llearn_torchrl.systems import LagrangianSystem
 
 
 def make_controller(
