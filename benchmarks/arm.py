@@ -28,12 +28,13 @@ def main() -> None:
         args.seeds, args.frames, args.sweep = [0], 2000, [1000]
     run_table(
         env="arm2dof", title="2-DOF arm: L-Learning vs the oracle (issue 2)",
-        note="L-Learning and the first oracle row use the controller of `configs/env/arm2dof.yaml` (Lambda = 20, "
-             "H = 5, integral term A = 0.01 with the leakage of eq. 20); the issue's quoted oracle has no integral term.",
+        note="The paper's protocol (`protocol=paper`). L-Learning and the first oracle row use the controller of "
+             "`env.paper` in `configs/env/arm2dof.yaml` (Lambda = 20, H = 5, integral term A = 0.01 with the leakage of "
+             "eq. 20); the issue's quoted oracle has no integral term.",
         trajectories=args.trajectories, seeds=args.seeds, frames=args.frames, sweep=args.sweep, paper=PAPER,
         accept=ACCEPT, extra=args.extra, section="arm",
         oracle_variants={"Oracle, same controller as L-Learning": [],
-                         "Oracle, no integral term (A = null)": ["controller.A=null"]},
+                         "Oracle, no integral term (A = null)": ["env.paper.controller.A=null"]},
     )
 
 

@@ -40,9 +40,9 @@ def main() -> None:
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         def evaluate(lam, h, a, traj):
-            overrides = [f"+env={args.env}", "algo=oracle", f"env.trajectory={traj}", "logger=none", "progress=false",
-                         "threads=1", f"controller.Lambda={lam}", f"controller.H={h}",
-                         f"controller.A={'null' if a is None else a}"]
+            overrides = [f"+env={args.env}", "protocol=paper", "algo=oracle", f"env.trajectory={traj}", "logger=none",
+                         "progress=false", "threads=1", f"env.paper.controller.Lambda={lam}", f"env.paper.controller.H={h}",
+                         f"env.paper.controller.A={'null' if a is None else a}"]
             out = run_training(overrides, Path(tmp) / f"{traj}-{lam}-{h}-{a}")
             row = {"Lambda": lam, "H": h, "A": a, "trajectory": traj, "rmse": out["rmse"], "itae": out["itae"]}
             print(row, flush=True)
@@ -60,7 +60,7 @@ def main() -> None:
     table = {}
     for r in results:
         table.setdefault((r["Lambda"], r["H"], r["A"]), {})[r["trajectory"]] = r
-    shipped = OmegaConf.load(ROOT / "configs" / "env" / f"{args.env}.yaml").controller
+    shipped = OmegaConf.load(ROOT / "configs" / "env" / f"{args.env}.yaml").env.paper.controller
     shipped = (float(shipped.Lambda), float(shipped.H), None if shipped.A is None else float(shipped.A))
     best = {t: min((r for r in results if r["trajectory"] == t), key=lambda r: r["rmse"]) for t in trajectories}
     lines = [f"## Controller gains on the true model: {args.env}", "",

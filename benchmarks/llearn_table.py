@@ -19,7 +19,7 @@ def run_table(*, env: str, title: str, note: str, trajectories: list[str], seeds
         oracle_variants: label -> extra overrides of an oracle row (the first one is the 1.1x reference).
     """
     tmp = Path(tempfile.mkdtemp(prefix=f"{env}-bench-"))
-    base = [f"+env={env}", "logger=none", "progress=false", "plot=false"]
+    base = [f"+env={env}", "protocol=paper", "logger=none", "progress=false", "plot=false"]
     data: dict = {"machine": machine(), "date": stamp(), "command": command(), "rows": {}, "efficiency": []}
     lines = [
         f"## {title}", "",

@@ -42,7 +42,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="robustness-"))
-    base = ["+env=arm2dof", "logger=none", "progress=false", "plot=false", f"env.trajectory={args.trajectory}",
+    base = ["+env=arm2dof", "protocol=paper", "logger=none", "progress=false", "plot=false", f"env.trajectory={args.trajectory}",
             f"seed={args.seed}"]
     run_training(base, tmp / "llearn")
     run_training([*base, "algo=pid"], tmp / "pid")

@@ -84,7 +84,8 @@ def _run(env: str, runs: Path, algo: str, traj: str, frames, seed: int, quick: b
     out = runs / _key(algo, traj, frames, seed)
     if (out / "eval.json").exists():
         return
-    overrides = [f"+env={env}", f"algo={algo}", f"env.trajectory={traj}", f"seed={seed}", "logger=csv", "progress=false",
+    overrides = [f"+env={env}", "protocol=paper", f"algo={algo}", f"env.trajectory={traj}", f"seed={seed}", "logger=csv",
+                 "progress=false",
                  f"hydra.run.dir={out}"]
     if frames is not None:
         overrides.append(f"collector.total_frames={frames}")
@@ -93,7 +94,7 @@ def _run(env: str, runs: Path, algo: str, traj: str, frames, seed: int, quick: b
     if quick and algo == "pid":
         overrides += ["algo.popsize=2", "algo.maxiter=1"]
     if quick and algo in ("llearn",):
-        overrides.append("collector.frames_per_batch=1000")
+        overrides.append("env.paper.iterations=2")
     env_vars = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline"}
     proc = subprocess.run([sys.executable, "-m", "llearn_torchrl.train", *overrides], env=env_vars,
                           capture_output=True, text=True)

@@ -3,15 +3,24 @@ r"""Deterministic tracking rollouts and the paper's metrics (Section IV).
 The tracking error :math:`e_k = \lVert q(t_k) - q_d(t_k) \rVert_2` is sampled after each control step,
 :math:`t_k = k\,\Delta t_c`, :math:`k = 1..N`; then :math:`\mathrm{RMSE} = \sqrt{\tfrac1N \sum_k e_k^2}` and
 :math:`\mathrm{ITAE} = \sum_k t_k e_k \Delta t_c` (the paper's integrals, sampled at the control rate).
+
+:func:`evaluate_suite` scores several references at once: one batched environment, system ``i`` tracking reference
+``i`` (a :class:`~llearn_torchrl.envs.TrajectoryStack`), each scored over its own duration. Its transitions are
+plant steps like any other: :class:`~llearn_torchrl.trainers.LLearningTrainer` counts the validation suite's and
+stores them in the replay buffer.
 """
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from llearn_torchrl.envs.tracking import TrackingEnvBase
 
 
 def tracking_metrics(rollout: TensorDictBase, horizon: int | None = None) -> dict[str, float]:
@@ -48,3 +57,120 @@ def evaluate_tracking(env: EnvBase, policy) -> tuple[dict[str, float], TensorDic
     """``tracking_metrics`` of a deterministic ``tracking_rollout``; returns ``(metrics, rollout)``."""
     rollout = tracking_rollout(env, policy)
     return tracking_metrics(rollout, horizon=env.horizon), rollout
+
+
+@dataclass
+class SuiteResult:
+    """What :func:`evaluate_suite` returns.
+
+    Attributes:
+        metrics: reference name -> ``{"rmse", "itae", "steps", "diverged"}`` (``inf`` scores for a system that
+            diverged or lost tracking before the end of its reference).
+        plant_steps: control steps taken on the plant, summed over the references (each up to its own end, or up to
+            the step on which it diverged).
+        rollout: ``[R, T]`` record of every system (``q``, ``qdot``, the references, ``time``, ``action``,
+            ``d_hat`` for the Lyapunov controller, and the ``("next", ...)`` entries), ``T`` the longest horizon.
+        valid: ``[R, T]`` mask of the steps that happened on the plant (before each reference's end and divergence).
+    """
+
+    metrics: dict[str, dict[str, float]]
+    plant_steps: int
+    rollout: TensorDictBase
+    valid: torch.Tensor
+
+    def transitions(self) -> TensorDictBase:
+        """The plant steps as a flat ``[N]`` TensorDict of transitions, ready for a replay buffer."""
+        return self.rollout[self.valid]
+
+    def mean(self, metric: str) -> float:
+        """The metric averaged over the references (``inf`` if any diverged)."""
+        return float(sum(m[metric] for m in self.metrics.values()) / len(self.metrics))
+
+
+def _names(base: TrackingEnvBase, names: Sequence[str] | None) -> list[str]:
+    if names is not None:
+        return list(names)
+    stacked = getattr(base.trajectory, "names", None)
+    if stacked is not None:
+        return list(stacked)
+    return [getattr(base, "trajectory_name", "reference")]
+
+
+def _lyapunov_rollout(base: TrackingEnvBase, controller) -> TensorDictBase:
+    """The controller's closed loop on plain tensors: no TensorDict per step, no policy-module dispatch."""
+    base.reset_systems()
+    obs = base.measure()
+    d_hat = torch.zeros_like(obs["q"]) if controller.use_integral else None
+    rows, nexts = [], []
+    for _ in range(base.horizon):
+        u, s = controller.control(obs["q"], obs["qdot"], obs["q_ref"], obs["qdot_ref"], obs["qddot_ref"], d_hat=d_hat)
+        row = {**obs, "action": u}
+        if d_hat is not None:
+            row["d_hat"] = d_hat
+            d_hat = controller.integral_update(d_hat, s, obs["time"])
+        extra, terminated, truncated = base.advance(u)
+        obs = base.measure()
+        rows.append(row)
+        nexts.append({**obs, **extra, "terminated": terminated, "truncated": truncated})
+    stack = lambda items: {k: torch.stack([r[k] for r in items], -2) for k in items[0]}  # noqa: E731
+    data = TensorDict({**stack(rows), "next": stack(nexts)}, batch_size=(*base.batch_size, base.horizon))
+    return data
+
+
+@torch.no_grad()
+def evaluate_suite(env: EnvBase, policy, *, names: Sequence[str] | None = None) -> SuiteResult:
+    """Score ``policy`` deterministically on every reference of ``env`` at once.
+
+    ``env`` is a tracking environment whose batch element ``i`` follows reference ``i`` (a
+    :class:`~llearn_torchrl.envs.TrajectoryStack`, whose names label the metrics) or a batch-1 environment on one
+    reference; for a policy with state (the controller's ``d_hat``, a PID's integral) pass it wrapped as the
+    policy needs (``controller.wrap_env(env)``). A :class:`~llearn_torchrl.modules.LyapunovController` runs on a
+    plain-tensor loop (the same figures as its TensorDict rollout, faster); any other policy through
+    ``env.rollout``.
+
+    Examples:
+        >>> from llearn_torchrl.envs import Arm2DOFEnv, SineTrajectory, TrajectoryStack, TwoLinkArm
+        >>> from llearn_torchrl.modules import LyapunovController
+        >>> slow, fast = SineTrajectory(0.2, 1.0, 1.0, n_dof=2), SineTrajectory(0.2, 3.0, 0.5, n_dof=2)
+        >>> refs = TrajectoryStack({"slow": slow, "fast": fast})
+        >>> env = Arm2DOFEnv(refs, batch_size=2)
+        >>> result = evaluate_suite(env, LyapunovController(TwoLinkArm(), 20.0, 5.0, action_low=-30, action_high=30))
+        >>> sorted(result.metrics), result.plant_steps  # 48 + 24 steps
+        (['fast', 'slow'], 72)
+    """
+    from llearn_torchrl.modules.controller import LyapunovController
+
+    base = getattr(env, "base_env", env)
+    if not isinstance(base, TrackingEnvBase):
+        raise TypeError(f"evaluate_suite: expected a TrackingEnvBase (or one wrapped), got {type(base).__name__}.")
+    if isinstance(policy, LyapunovController):
+        rollout = _lyapunov_rollout(base, policy)
+    else:
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            rollout = env.rollout(base.horizon, policy, break_when_any_done=False)
+    if not base.batch_size:
+        rollout = rollout.unsqueeze(0)
+    rollout = rollout.reshape(-1, rollout.shape[-1])
+    horizons = base.horizons.reshape(-1)
+    labels = _names(base, names)
+    if len(labels) != rollout.shape[0]:
+        raise ValueError(f"evaluate_suite: {len(labels)} names for {rollout.shape[0]} references.")
+    steps = torch.arange(rollout.shape[-1])
+    within = steps < horizons.unsqueeze(-1)
+    failed = (rollout["next", "terminated"].squeeze(-1) & within).to(torch.long)
+    # steps up to and including the first failure happened on the plant; after it the system is out of the test
+    before_failure = (failed.cumsum(-1) - failed) == 0
+    valid = within & before_failure
+    dt = base.control_dt
+    e = (rollout["next", "q"] - rollout["next", "q_ref"]).norm(dim=-1)
+    t = rollout["next", "time"].squeeze(-1)
+    metrics = {}
+    for i, name in enumerate(labels):
+        h = int(horizons[i])
+        diverged = bool(failed[i].any()) or not bool(torch.isfinite(e[i, :h]).all())
+        if diverged:
+            scores = {"rmse": math.inf, "itae": math.inf}
+        else:
+            scores = {"rmse": float(e[i, :h].pow(2).mean().sqrt()), "itae": float((t[i, :h] * e[i, :h]).sum() * dt)}
+        metrics[name] = {**scores, "steps": int(valid[i].sum()), "diverged": diverged}
+    return SuiteResult(metrics=metrics, plant_steps=int(valid.sum()), rollout=rollout, valid=valid)

@@ -55,3 +55,34 @@ def plot_tracking(rollouts: dict[str, TensorDictBase], path: str | os.PathLike, 
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def plot_suite(results: dict, path: str | os.PathLike, *, title: str = "") -> None:
+    """The tracking error ``e`` over time on every reference of a suite, one panel per reference.
+
+    Args:
+        results: label -> :class:`~llearn_torchrl.evaluation.SuiteResult` of the same references; several labels
+            overlay several methods (or ablations).
+        path: output image file.
+    """
+    first = next(iter(results.values()))
+    names = list(first.metrics)
+    fig, axes = plt.subplots(len(names), 1, figsize=(7, 1.8 * len(names)), squeeze=False)
+    for label, result in results.items():
+        e = (result.rollout["next", "q"] - result.rollout["next", "q_ref"]).norm(dim=-1)
+        t = result.rollout["next", "time"].squeeze(-1)
+        for i, name in enumerate(names):
+            valid = result.valid[i]
+            axes[i, 0].plot(t[i][valid].numpy(), e[i][valid].numpy(), lw=1.0,
+                            label=f"{label} (RMSE {result.metrics[name]['rmse']:.3g})")
+    for i, name in enumerate(names):
+        axes[i, 0].set_yscale("log")
+        axes[i, 0].set_ylabel("e [rad]")
+        axes[i, 0].set_title(name, fontsize=9)
+        axes[i, 0].legend(loc="upper right", fontsize=7)
+    axes[-1, 0].set_xlabel("t [s]")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

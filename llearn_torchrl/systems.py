@@ -40,6 +40,16 @@ class LagrangianSystem(torch.nn.Module):
     def coriolis(self, q: torch.Tensor, qdot: torch.Tensor) -> torch.Tensor:
         return self.terms(q, qdot)[1]
 
+    def tracking_force(self, q, qdot, qdot_r, qddot_r) -> torch.Tensor:
+        r"""The model part of the control law eq. (19): :math:`D(q) \ddot q_r + C(q, \dot q) \dot q_r + G(q)`.
+
+        The controller calls only this, so any model that provides it can drive the law: a black-box inverse model
+        returns :math:`f(q, \dot q, \ddot q_r)` (:class:`~llearn_torchrl.models.InverseDynamicsMLP`), the model-free
+        ablation zero (:class:`~llearn_torchrl.models.ModelFree`).
+        """
+        D, C, G = self.terms(q, qdot)
+        return (D @ qddot_r.unsqueeze(-1) + C @ qdot_r.unsqueeze(-1)).squeeze(-1) + G
+
     def inverse_dynamics(self, q, qdot, qddot) -> torch.Tensor:
         """``u = D qddot + C qdot + G`` (eq. 4)."""
         D, C, G = self.terms(q, qdot)

@@ -1,13 +1,23 @@
-"""Hydra entry point: ``python -m llearn_torchrl.train +env=arm2dof [algo=llearn|oracle|pid|sac|td3|sb3_sac|sb3_td3]``.
+"""Hydra entry point: ``python -m llearn_torchrl.train +env=arm2dof [algo=llearn|oracle|modelfree|pid|sac|...]``.
 
-Reads top to bottom: seed, environments, model and controller, collector, loss, buffer, optimiser, Algorithm 1,
-then the deterministic evaluation and the run directory's outputs (``eval.json``, ``checkpoint.pt``,
-``tracking.png``). Below this file everything takes plain arguments.
+Reads top to bottom: seed, the references in their three roles, environments, model and controller, collector,
+loss, buffer, optimiser, Algorithm 1, then the scoring on the test references (with the ablations: the same law and
+gains on the true model, on no model, on the untrained DeLaN and on a black-box MLP) and the run directory's
+outputs (``eval.json``, ``stability.json``, ``checkpoint.pt``, ``tracking.png``). Below this file everything takes
+plain arguments.
+
+``protocol=split`` (the default) keeps the references' roles apart: the collector drives ``env.train_trajectory``,
+Algorithm 1's test and the model choice run on ``env.validation_trajectory``, and only ``env.test_trajectories``
+are scored; the gains come from the learned model (:func:`~llearn_torchrl.modules.lyapunov_gains`), the scales from
+an identification phase, and every plant step counts in ``samples``. ``protocol=paper`` reproduces the paper's
+setting: one reference (``env.trajectory``) trained, selected and scored, with the gains of ``env.paper``.
 """
 from __future__ import annotations
 
+import copy
 import json
 import sys
+import time
 from functools import partial
 from pathlib import Path
 
@@ -18,10 +28,13 @@ from omegaconf import DictConfig, OmegaConf
 
 from llearn_torchrl.baselines import BASELINES
 from llearn_torchrl.checkpoint import controller_state, save_atomic
-from llearn_torchrl.envs.registry import ENVS, angular_coordinates, make_env, true_model
-from llearn_torchrl.evaluation import evaluate_tracking
+from llearn_torchrl.envs.registry import ENVS, angular_coordinates, make_env, reference, true_model
+from llearn_torchrl.envs.trajectories import TrajectoryStack
+from llearn_torchrl.evaluation import evaluate_suite, evaluate_tracking
+from llearn_torchrl.models import InverseDynamicsMLP, ModelFree
+from llearn_torchrl.modules.gains import lyapunov_gains
 from llearn_torchrl.objectives.delan_loss import DeLaNLoss
-from llearn_torchrl.plotting import plot_tracking
+from llearn_torchrl.plotting import plot_suite, plot_tracking
 from llearn_torchrl.stability import stability_report
 from llearn_torchrl.trainers.factories import (
     make_collector,
@@ -33,86 +46,355 @@ from llearn_torchrl.trainers.factories import (
     make_optimizer,
     make_replay_buffer,
 )
+from llearn_torchrl.trainers.identification import estimate_scales, excite
 from llearn_torchrl.trainers.llearn import LLearningTrainer
+
+PROTOCOLS = ("split", "paper")
+ABLATIONS = ("oracle", "modelfree", "untrained", "mlp")
 
 
 def _plain(node):
     return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
 
 
+def _roles(cfg: DictConfig) -> dict:
+    """The reference names of each role; under ``protocol=paper`` all three are ``env.trajectory``."""
+    env = cfg.env
+    if cfg.protocol == "paper":
+        return {"train": env.trajectory, "validation": [env.trajectory], "test": [env.trajectory]}
+    roles = {"train": env.train_trajectory, "validation": list(_listed(env.validation_trajectory)),
+             "test": list(_listed(env.test_trajectories))}
+    if not roles["test"]:
+        raise ValueError("env.test_trajectories: expected at least one test reference.")
+    shared = ({roles["train"]} | set(roles["validation"])) & set(roles["test"])
+    if roles["train"] in roles["validation"] or shared:
+        raise ValueError(
+            f"protocol=split keeps the references' roles apart, but {sorted(shared or {roles['train']})} is given more "
+            "than one role (env.train_trajectory / env.validation_trajectory / env.test_trajectories); use "
+            "protocol=paper for the paper's same-reference setting."
+        )
+    return roles
+
+
+def _listed(value) -> list:
+    value = _plain(value)
+    return [value] if isinstance(value, str) else list(value)
+
+
+def _suite(name: str, refs: list[str]) -> TrajectoryStack:
+    return TrajectoryStack({r: reference(name, r) for r in refs})
+
+
+def _eval_kwargs(env_kwargs: dict) -> dict:
+    """The scoring envs have no tracking-error bound: a system that loses track is scored on what it does."""
+    return {**env_kwargs, "max_tracking_error": None}
+
+
+def _budget(cfg: DictConfig, systems: int, identification: int, validation: int) -> tuple[int, int]:
+    """``(iterations K, frames_per_batch)``: K collections plus K validation rollouts after the identification."""
+    total = int(cfg.collector.total_frames)
+    iterations = int(cfg.env.paper.iterations if cfg.protocol == "paper" else cfg.collector.iterations)
+    if iterations < 1:
+        raise ValueError(f"collector.iterations: expected >= 1, got {iterations}.")
+    if cfg.protocol == "paper":  # the paper's budget counts the collected frames; its E_k test is counted apart
+        available = total
+    else:
+        available = total - identification - iterations * validation
+    per_batch = (available // (iterations * systems)) * systems
+    if per_batch < systems:
+        raise ValueError(
+            f"collector.total_frames={total} leaves no frames to collect: {identification} identification steps and "
+            f"{iterations} validation rollouts of {validation} steps take it all; raise the budget or lower "
+            "collector.iterations (the sample budget is smaller than one collection batch)."
+        )
+    return iterations, per_batch
+
+
 def run(cfg: DictConfig, out_dir: Path) -> dict:
+    started = time.perf_counter()
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
-    env_name, trajectory = cfg.env.name, cfg.env.trajectory
+    if cfg.protocol not in PROTOCOLS:
+        raise ValueError(f"protocol: expected one of {PROTOCOLS}, got {cfg.protocol!r}.")
+    env_name = cfg.env.name
     env_kwargs = _plain(cfg.env.kwargs) or {}
-    controller_kwargs = _plain(cfg.controller)
-    eval_env = make_env(env_name, trajectory, batch_size=(), **env_kwargs)
-    eval_env.set_seed(cfg.seed)
-    logger = make_logger(cfg.logger.type, out_dir, f"{env_name}-{trajectory}-{cfg.algo.name}",
+    logger = make_logger(cfg.logger.type, out_dir, f"{env_name}-{cfg.algo.name}",
                          **{k: v for k, v in _plain(cfg.logger).items() if k != "type"})
     if cfg.algo.name in BASELINES:
-        return _run_baseline(cfg, out_dir, logger)
-    model_kwargs = None
+        return _run_baseline(cfg, out_dir, logger, started)
+    roles = _roles(cfg)
+    paper = cfg.protocol == "paper"
+    test_env = make_env(env_name, _suite(env_name, roles["test"]), batch_size=len(roles["test"]),
+                        **_eval_kwargs(env_kwargs))
+    test_env.set_seed(cfg.seed)
+    gain_settings = _plain(cfg.algo.gains) if "gains" in cfg.algo else {}
+    manual = _manual_gains(cfg)
+    model_kwargs, summary, trainer = None, {"samples": 0, "train_time_s": 0.0}, None
+    ablations: dict = {}
     if cfg.algo.name == "oracle":
-        controller = make_controller(true_model(env_name, **env_kwargs), eval_env, **controller_kwargs)
-        summary = {"samples": 0, "train_time_s": 0.0}
+        plant = true_model(env_name, **env_kwargs)
+        gains = manual or lyapunov_gains(plant, _workspace(env_name, roles["train"], cfg), test_env.control_dt,
+                                         **gain_settings)
+        controller = make_controller(plant, test_env, **gains, alpha=_plain(cfg.controller.alpha))
+    elif cfg.algo.name == "modelfree":
+        controller, summary = _modelfree(cfg, env_name, env_kwargs, roles, test_env, manual, gain_settings)
+    elif cfg.algo.name == "llearn":
+        trainer, model_kwargs = _llearn(cfg, out_dir, env_name, env_kwargs, roles, test_env, logger, manual,
+                                        gain_settings, paper)
+        untrained = copy.deepcopy(trainer.controller.model.state_dict())
+        summary = trainer.train()
+        controller = trainer.controller
+        model_kwargs["energy_scale"] = controller.model.energy_scale
+        ablations = _ablations(cfg, env_name, env_kwargs, controller, trainer, untrained, test_env)
     else:
-        algo = cfg.algo
-        model_kwargs = {**_plain(algo.model), "angular": list(angular_coordinates(env_name)),
-                         "energy_scale": cfg.env.inertia_scale}
-        model = make_model(eval_env.n_dof, **model_kwargs)
-        controller = make_controller(model, eval_env, **controller_kwargs)
-        train_env, workers = _train_env(cfg, controller, env_kwargs)
-        frames, per_batch = cfg.collector.total_frames, cfg.collector.frames_per_batch
-        noise = make_noise(eval_env, sigma_init=_plain(cfg.noise.sigma_init), total_frames=frames,
-                           frames_per_batch=per_batch)
-        state = _resume_state(cfg, out_dir)
-        done = 0 if state is None else state["frames"]
-        collector = None
-        if done < frames:  # a resumed run collects only what is left: no sample twice
-            collector = make_collector(train_env, controller, noise, frames_per_batch=per_batch,
-                                       total_frames=frames - done, num_workers=workers)
-            collector.set_seed(cfg.seed)
-        optimizer = make_optimizer(model, lr=algo.optim.lr, weight_decay=algo.optim.weight_decay)
-        loss = DeLaNLoss(model, control_dt=eval_env.control_dt, force_scale=cfg.env.force_scale, **_plain(algo.loss))
-        # train on the force actually applied (after actuator saturation), which every shipped env reports
-        loss.set_keys(action=("next", "u_applied"))
-        trainer = LLearningTrainer(
-            collector=collector, loss_module=loss, replay_buffer=make_replay_buffer(algo.buffer_size, algo.batch_size),
-            optimizer=optimizer, lr_scheduler=make_lr_scheduler(
-                optimizer, total_updates=(frames // per_batch) * algo.updates_per_iteration,
-                warmup_updates=algo.optim.warmup_updates, final_fraction=algo.optim.final_lr_fraction),
-            controller=controller, eval_env=controller.wrap_env(eval_env),
-            updates_per_iteration=algo.updates_per_iteration, e_min=algo.e_min, grad_clip=algo.optim.grad_clip,
-            logger=logger, progress=cfg.progress, noise=noise, on_iteration=_checkpointer(cfg, out_dir),
-        )
-        if state is not None:
-            trainer.load_state_dict(state)
-        summary = trainer.train() if collector is not None else trainer.summary()
-    metrics, rollout = evaluate_tracking(controller.wrap_env(eval_env), controller)
-    _save_rollout(rollout, out_dir)
+        raise ValueError(f"Unknown algo {cfg.algo.name!r}: expected llearn, oracle, modelfree or one of {sorted(BASELINES)}.")
+    scales = summary.get("scales")
+    test = evaluate_suite(test_env, controller)
+    scored = {name: _scores(m) for name, m in test.metrics.items()}
+    for ablation in ablations.values():
+        scores = evaluate_suite(test_env, ablation.pop("controller")).metrics
+        ablation["test"] = {name: _scores(m) for name, m in scores.items()}
+    first = scored[roles["test"][0]]
     result = {
-        "env": env_name, "trajectory": trajectory, "algo": cfg.algo.name, "seed": int(cfg.seed),
-        "samples": int(summary["samples"]), "rmse": metrics["rmse"], "itae": metrics["itae"],
-        "train_time_s": float(summary["train_time_s"]),
+        "env": env_name, "protocol": cfg.protocol, "algo": cfg.algo.name, "seed": int(cfg.seed),
+        "trajectory": roles["test"][0] if not paper else cfg.env.trajectory,
+        "train_trajectory": roles["train"], "validation_trajectory": roles["validation"],
+        "test_trajectories": roles["test"],
+        "samples": int(summary["samples"]), "rmse": first["rmse"], "itae": first["itae"],
+        "test": scored, "test_steps": test.plant_steps,
+        "ablations": {label: a["test"] for label, a in ablations.items()},
+        "gains": controller.gains(), "train_time_s": float(summary["train_time_s"]),
+        **({"scales": scales} if scales else {}),
         **{k: v for k, v in summary.items() if k.startswith("time_") or k in _SUMMARY_KEYS},
     }
-    (out_dir / "eval.json").write_text(json.dumps(result, indent=2))
-    (out_dir / "stability.json").write_text(json.dumps(stability_report(controller, rollout), indent=2))
-    save_atomic(controller_state(controller, env=env_name, trajectory=trajectory, algo=cfg.algo.name,
-                                 model_kwargs=model_kwargs, controller_kwargs=_controller_kwargs(controller),
+    if "mlp" in ablations:
+        result["mlp_parameters"] = ablations["mlp"]["parameters"]
+    _save_rollout(test, roles["test"], out_dir)
+    report = stability_report(controller, test.rollout, valid=test.valid, true_model=true_model(env_name, **env_kwargs),
+                              observation_noise=tuple(env_kwargs.get("observation_noise", (0.0, 0.0))))
+    (out_dir / "stability.json").write_text(json.dumps(report, indent=2))
+    save_atomic(controller_state(controller, env=env_name, trajectory=result["trajectory"], algo=cfg.algo.name,
+                                 model_kwargs=model_kwargs, controller_kwargs=controller.gains(),
                                  extra={"eval": result, "config": OmegaConf.to_container(cfg, resolve=True)}),
                 out_dir / "checkpoint.pt")
     if cfg.plot:
-        plot_tracking({cfg.algo.name: rollout}, out_dir / "tracking.png", names=eval_env.coordinate_names,
-                      title=f"{env_name} / {trajectory}: RMSE {metrics['rmse']:.4g}, ITAE {metrics['itae']:.4g}")
+        _plot(cfg, test, roles, out_dir, test_env.coordinate_names, scored)
     if logger is not None:
         for k in ("rmse", "itae"):
-            logger.log_scalar(f"final/{k}", metrics[k], step=result["samples"])
+            logger.log_scalar(f"final/{k}", first[k], step=result["samples"])
+    test_env.close()
+    result["wall_s"] = time.perf_counter() - started
+    (out_dir / "eval.json").write_text(json.dumps(result, indent=2))
     return result
 
 
-def _run_baseline(cfg: DictConfig, out_dir: Path, logger) -> dict:
+def _scores(metrics: dict) -> dict:
+    return {"rmse": metrics["rmse"], "itae": metrics["itae"], "diverged": metrics["diverged"]}
+
+
+def _manual_gains(cfg: DictConfig) -> dict | None:
+    """Gains given in the config (``controller.Lambda/H/A``, or ``env.paper.controller`` under the paper protocol)."""
+    if cfg.protocol == "paper":
+        paper = _plain(cfg.env.paper.controller)
+        return {k: paper[k] for k in ("Lambda", "H", "A")}
+    given = {k: _plain(cfg.controller[k]) for k in ("Lambda", "H", "A")}
+    if given["Lambda"] is None and given["H"] is None:
+        return None
+    if given["Lambda"] is None or given["H"] is None:
+        raise ValueError("controller: set both Lambda and H (manual gains) or neither (the gain rule).")
+    return given
+
+
+def _alpha(cfg: DictConfig):
+    return _plain(cfg.env.paper.controller.alpha) if cfg.protocol == "paper" else _plain(cfg.controller.alpha)
+
+
+def _workspace(env_name: str, train: str, cfg: DictConfig, members: int = 16, times: int = 32) -> torch.Tensor:
+    """Configurations of the training reference (a family draws ``members``): the states a rule may average over."""
+    ref = reference(env_name, train, batch_size=(members,))
+    t = torch.linspace(0, ref.duration, times, dtype=torch.float64)
+    shape = (*ref.batch_shape, 1)
+    q = torch.stack([ref(ti.expand(shape).clone())[0] for ti in t], -2) if ref.batch_shape else ref(t.unsqueeze(-1))[0]
+    return q.reshape(-1, q.shape[-1]).float()
+
+
+def _noise_sigma(cfg: DictConfig, env) -> list[float]:
+    """``I_0`` of Algorithm 1: ``noise.sigma_init`` if given, else ``algo.noise_fraction`` of the actuator limits."""
+    if cfg.protocol == "paper":
+        return _plain(cfg.env.paper.sigma_init)
+    if cfg.noise.sigma_init is not None:
+        return _plain(cfg.noise.sigma_init)
+    return (float(cfg.algo.noise_fraction) * env.action_high.double()).tolist()
+
+
+def _identification_steps(cfg: DictConfig, systems: int) -> int:
+    if cfg.protocol == "paper":
+        return 0
+    steps = int(round(float(cfg.algo.identification_fraction) * int(cfg.collector.total_frames) / systems)) * systems
+    return max(steps, systems) if float(cfg.algo.identification_fraction) > 0 else 0
+
+
+def _llearn(cfg, out_dir, env_name, env_kwargs, roles, test_env, logger, manual, gain_settings, paper):
+    algo = cfg.algo
+    auto_inertia = not paper and cfg.env.inertia_scale is None
+    inertia = cfg.env.paper.inertia_scale if paper else (1.0 if auto_inertia else cfg.env.inertia_scale)
+    force = cfg.env.paper.force_scale if paper else cfg.env.force_scale
+    model_kwargs = {**_plain(algo.model), "angular": list(angular_coordinates(env_name)), "energy_scale": float(inertia)}
+    model = make_model(test_env.n_dof, **model_kwargs)
+    workers, systems = int(cfg.env.get("num_workers", 1)), int(cfg.env.num_envs)
+    if workers < 1 or systems % workers:
+        raise ValueError(f"env.num_envs ({systems}) must be a positive multiple of env.num_workers ({workers}).")
+    collect_kwargs = {**env_kwargs}
+    if not paper and cfg.env.get("collection_max_tracking_error") is not None:
+        collect_kwargs["max_tracking_error"] = float(cfg.env.collection_max_tracking_error)
+    validation_env = make_env(env_name, _suite(env_name, roles["validation"]), batch_size=len(roles["validation"]),
+                              **_eval_kwargs(env_kwargs))
+    validation_env.set_seed(cfg.seed + 1)
+    identification = _identification_steps(cfg, systems) if auto_inertia or force is None else 0
+    iterations, per_batch = _budget(cfg, systems, identification, int(validation_env.horizons.sum()))
+    frames = iterations * per_batch
+    # the rule sizes the gains at the configurations the training references visit (the workspace the controller is
+    # asked to track in), with the learned inertia there
+    rule = None if manual else partial(lyapunov_gains, q=_workspace(env_name, roles["train"], cfg),
+                                       control_dt=test_env.control_dt, **gain_settings)
+    initial = manual or rule(model)
+    controller = make_controller(model, test_env, **initial, alpha=_alpha(cfg))
+    build = partial(_wrapped_env, controller, env_name, roles["train"], systems // workers, collect_kwargs)
+    noise = make_noise(test_env, sigma_init=_noise_sigma(cfg, test_env), total_frames=frames, frames_per_batch=per_batch)
+    state = _resume_state(cfg, out_dir)
+    done = 0 if state is None else state["collected"]
+    collector = None
+    if done < frames:  # a resumed run collects only what is left: no sample twice
+        collector = make_collector(build() if workers == 1 else build, controller, noise, frames_per_batch=per_batch,
+                                   total_frames=frames - done, num_workers=workers)
+        collector.set_seed(cfg.seed)
+    optimizer = make_optimizer(model, lr=algo.optim.lr, weight_decay=algo.optim.weight_decay)
+    loss = DeLaNLoss(model, control_dt=test_env.control_dt, force_scale=1.0 if force is None else force,
+                     **_plain(algo.loss))
+    # train on the force actually applied (after actuator saturation), which every shipped env reports
+    loss.set_keys(action=("next", "u_applied"))
+    excitation = None
+    if identification:
+        excite_env = make_env(env_name, roles["train"], batch_size=systems, **collect_kwargs)
+        excite_env.set_seed(cfg.seed + 2)
+        generator = torch.Generator().manual_seed(int(cfg.seed) + 3)
+        excitation = partial(excite, excite_env, identification, _noise_sigma(cfg, test_env), generator=generator)
+    per_round = int(cfg.env.paper.updates_per_iteration if paper else algo.updates_per_iteration)
+    updates = (iterations + (1 if identification else 0)) * per_round
+    trainer = LLearningTrainer(
+        collector=collector, loss_module=loss, replay_buffer=make_replay_buffer(algo.buffer_size, algo.batch_size),
+        optimizer=optimizer, lr_scheduler=make_lr_scheduler(
+            optimizer, total_updates=updates, warmup_updates=algo.optim.warmup_updates,
+            final_fraction=algo.optim.final_lr_fraction),
+        controller=controller, validation_env=controller.wrap_env(validation_env),
+        updates_per_iteration=per_round, e_min=algo.e_min, grad_clip=algo.optim.grad_clip,
+        logger=logger, progress=cfg.progress, noise=noise, on_iteration=_checkpointer(cfg, out_dir),
+        select_by=algo.select_by, store_validation=not paper, gain_rule=rule, identification=excitation,
+        calibrate=bool(identification) and auto_inertia,
+    )
+    if state is not None:
+        trainer.load_state_dict(state)
+    return trainer, model_kwargs
+
+
+def _modelfree(cfg, env_name, env_kwargs, roles, test_env, manual, gain_settings):
+    """``algo=modelfree``: the same law with no model; its gains from an identified constant diagonal inertia."""
+    n = test_env.n_dof
+    summary = {"samples": 0, "train_time_s": 0.0}
+    if manual is None:
+        systems = int(cfg.env.num_envs)
+        steps = max(_identification_steps(cfg, systems), systems)
+        env = make_env(env_name, roles["train"], batch_size=systems, **env_kwargs)
+        env.set_seed(cfg.seed + 2)
+        started = time.perf_counter()
+        data = excite(env, steps, _noise_sigma(cfg, test_env), generator=torch.Generator().manual_seed(int(cfg.seed) + 3))
+        env.close()
+        keep = ~data["next", "terminated"].reshape(-1)
+        probe = DeLaNLoss(ModelFree(n), control_dt=test_env.control_dt)
+        probe.set_keys(action=("next", "u_applied"))
+        scales = estimate_scales(*probe.samples(data[keep]), angular_coordinates(env_name))
+        manual = lyapunov_gains(_ConstantInertia(_positive_definite(scales)), torch.zeros(1, n), test_env.control_dt,
+                                **gain_settings)
+        summary = {"samples": steps, "identification_steps": steps, "train_time_s": time.perf_counter() - started,
+                   "scales": scales}
+    return make_controller(ModelFree(n), test_env, **manual, alpha=_alpha(cfg)), summary
+
+
+def _positive_definite(scales: dict) -> torch.Tensor:
+    """The identified constant inertia with its eigenvalues floored at the inertia scale's 1e-3 (a fit's noise)."""
+    M = torch.tensor(scales["inertia_matrix"], dtype=torch.float64)
+    eig, vec = torch.linalg.eigh(M)
+    return vec @ torch.diag(eig.clamp_min(1e-3 * scales["inertia_scale"])) @ vec.T
+
+
+class _ConstantInertia(torch.nn.Module):
+    """A constant mass matrix: what the model-free run identified, for the gain rule only."""
+
+    def __init__(self, inertia: torch.Tensor) -> None:
+        super().__init__()
+        self.n_dof, self.inertia = inertia.shape[-1], inertia
+
+    def mass_matrix(self, q):
+        return self.inertia.to(q.dtype).expand(*q.shape[:-1], self.n_dof, self.n_dof)
+
+
+def _ablations(cfg, env_name, env_kwargs, controller, trainer, untrained_state, test_env) -> dict:
+    """The ablation rows, each the same law and gains as ``controller`` with another model (``algo.ablations``)."""
+    wanted = list(_plain(cfg.algo.get("ablations", [])) or [])
+    unknown = sorted(set(wanted) - set(ABLATIONS))
+    if unknown:
+        raise ValueError(f"algo.ablations: unknown {unknown}, expected some of {list(ABLATIONS)}.")
+    gains = {k: v for k, v in controller.gains().items() if k not in ("action_low", "action_high", "control_dt")}
+    out = {}
+    for label in wanted:
+        if label == "oracle":
+            model = true_model(env_name, **env_kwargs)
+        elif label == "modelfree":
+            model = ModelFree(controller.n_dof)
+        elif label == "untrained":
+            model = copy.deepcopy(controller.model)
+            model.load_state_dict(untrained_state)
+        else:
+            model, parameters = _fit_mlp(cfg, controller.model, trainer)
+            out[label] = {"parameters": parameters}
+        out.setdefault(label, {})["controller"] = make_controller(model, test_env, **gains)
+    return out
+
+
+def _fit_mlp(cfg, delan, trainer: LLearningTrainer):
+    """The black-box ablation: an MLP of the DeLaN's size on the same replay buffer, loss, updates and schedule."""
+    mlp = InverseDynamicsMLP.matching(delan, activation=cfg.algo.model.activation)
+    scales = trainer.scales or {}
+    if scales:
+        mlp.set_scales(velocity=scales["velocity_scale"], acceleration=scales["acceleration_scale"],
+                       force=scales["force_scale"])
+    algo = cfg.algo
+    loss = DeLaNLoss(mlp, control_dt=trainer.loss_module.control_dt, force_scale=trainer.loss_module.force_scale.clone(),
+                     loss_function=algo.loss.loss_function, acceleration=algo.loss.acceleration)
+    loss.set_keys(**{k: getattr(trainer.loss_module.tensor_keys, k) for k in ("action", "qddot")})
+    optimizer = make_optimizer(mlp, lr=algo.optim.lr, weight_decay=algo.optim.weight_decay)
+    schedule = make_lr_scheduler(optimizer, total_updates=max(trainer.updates, 1), warmup_updates=algo.optim.warmup_updates,
+                                 final_fraction=algo.optim.final_lr_fraction)
+    for _ in range(trainer.updates):
+        out = loss(trainer.replay_buffer.sample())
+        optimizer.zero_grad(set_to_none=True)
+        out["loss_delan"].backward()
+        optimizer.step()
+        schedule.step()
+    return mlp, sum(p.numel() for p in mlp.parameters())
+
+
+def _plot(cfg, test, roles, out_dir: Path, names, scored) -> None:
+    first = test.rollout[0][test.valid[0]]
+    label = cfg.algo.name
+    plot_tracking({label: first}, out_dir / "tracking.png", names=names,
+                  title=f"{cfg.env.name} / {roles['test'][0]}: RMSE {scored[roles['test'][0]]['rmse']:.4g}, "
+                        f"ITAE {scored[roles['test'][0]]['itae']:.4g}")
+    if len(roles["test"]) > 1:
+        plot_suite({label: test}, out_dir / "tracking_test.png", title=f"{cfg.env.name}: tracking error on the test references")
+
+
+def _run_baseline(cfg: DictConfig, out_dir: Path, logger, started: float) -> dict:
     """``algo=pid|sac|td3|sb3_sac|sb3_td3``: train through ``llearn_torchrl.baselines``, then the same outputs."""
     algo = _plain(cfg.algo)
     name, checkpoint_every = algo.pop("name"), algo.pop("checkpoint_every", 0)
@@ -141,11 +423,10 @@ def _run_baseline(cfg: DictConfig, out_dir: Path, logger) -> dict:
                      "on_batch": on_batch}
     run_ = BASELINES[name](**common, **extra, **algo)
     metrics, rollout = evaluate_tracking(run_.eval_env, run_.policy)
-    _save_rollout(rollout, out_dir)
+    torch.save(rollout.select(("next", "q"), ("next", "q_ref"), ("next", "time")).to_dict(), out_dir / "rollout.pt")
     result = {"env": cfg.env.name, "trajectory": cfg.env.trajectory, "algo": name, "seed": int(cfg.seed),
-              "samples": int(run_.summary["samples"]), "rmse": metrics["rmse"], "itae": metrics["itae"],
-              "train_time_s": float(run_.summary["train_time_s"]), **run_.summary}
-    (out_dir / "eval.json").write_text(json.dumps(result, indent=2))
+              "protocol": "paper", "samples": int(run_.summary["samples"]), "rmse": metrics["rmse"],
+              "itae": metrics["itae"], "train_time_s": float(run_.summary["train_time_s"]), **run_.summary}
     save_atomic({"kind": "baseline", "env": cfg.env.name, "trajectory": cfg.env.trajectory, "algo": name,
                  "baseline": run_.state, "eval": result, "config": OmegaConf.to_container(cfg, resolve=True)},
                 out_dir / "checkpoint.pt")
@@ -157,16 +438,9 @@ def _run_baseline(cfg: DictConfig, out_dir: Path, logger) -> dict:
         for k in ("rmse", "itae"):
             logger.log_scalar(f"final/{k}", metrics[k], step=result["samples"])
     run_.eval_env.close()
+    result["wall_s"] = time.perf_counter() - started
+    (out_dir / "eval.json").write_text(json.dumps(result, indent=2))
     return result
-
-
-def _train_env(cfg: DictConfig, controller, env_kwargs: dict):
-    """The collection env: ``env.num_envs`` systems, batched in this process or split over ``env.num_workers``."""
-    workers, systems = int(cfg.env.get("num_workers", 1)), int(cfg.env.num_envs)
-    if workers < 1 or systems % workers:
-        raise ValueError(f"env.num_envs ({systems}) must be a positive multiple of env.num_workers ({workers}).")
-    build = partial(_wrapped_env, controller, cfg.env.name, cfg.env.trajectory, systems // workers, env_kwargs)
-    return (build() if workers == 1 else build), workers
 
 
 def _wrapped_env(controller, name: str, trajectory: str, systems: int, env_kwargs: dict):
@@ -176,11 +450,18 @@ def _wrapped_env(controller, name: str, trajectory: str, systems: int, env_kwarg
 STATE_FILE = "state.pt"
 
 
-def _save_rollout(rollout, out_dir: Path) -> None:
-    """The evaluation's trajectory (``rollout.pt``), so several runs can be overlaid in one plot later."""
+def _save_rollout(result, names, out_dir: Path) -> None:
+    """The first test reference's rollout (``rollout.pt``: ``next`` q, q_ref, time) and every test reference's, named
+    (``rollouts.pt``), so several runs can be overlaid in one plot later."""
     keys = [("next", "q"), ("next", "q_ref"), ("next", "time")]
-    torch.save(rollout.select(*keys).to_dict(), out_dir / "rollout.pt")
-_SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "iterations", "iteration", "updates")
+    first = result.rollout[0][result.valid[0]]
+    torch.save(first.select(*keys).to_dict(), out_dir / "rollout.pt")
+    torch.save({name: result.rollout[i][result.valid[i]].select(*keys).to_dict() for i, name in enumerate(names)},
+               out_dir / "rollouts.pt")
+
+
+_SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "iterations", "iteration", "updates", "collected",
+                 "validation_steps", "identification_steps", "selected_iteration")
 
 
 def _settings(group: dict) -> dict:
@@ -199,8 +480,14 @@ def _resume_state(cfg: DictConfig, out_dir: Path) -> dict | None:
         )
     state = torch.load(path, map_location="cpu", weights_only=False)
     saved = state["config"]
-    for key in ("env", "collector", "algo"):
-        if _settings(saved[key]) != _settings(OmegaConf.to_container(cfg[key], resolve=True)):
+    for key in ("env", "collector", "algo", "protocol", "controller"):
+        if key not in saved:
+            continue
+        now = cfg[key] if not isinstance(cfg[key], DictConfig) else OmegaConf.to_container(cfg[key], resolve=True)
+        before = saved[key]
+        if isinstance(before, dict):
+            before, now = _settings(before), _settings(now)
+        if before != now:
             raise ValueError(f"resume: the run in {str(out_dir)!r} was started with a different {key!r} configuration.")
     return state["trainer"]
 
@@ -214,15 +501,6 @@ def _checkpointer(cfg: DictConfig, out_dir: Path):
             save_atomic({"config": config, "trainer": trainer.state_dict()}, out_dir / STATE_FILE)
 
     return save
-
-
-def _controller_kwargs(controller) -> dict:
-    return {
-        "Lambda": controller.Lambda.tolist(), "H": controller.H.tolist(),
-        "A": torch.linalg.inv(controller.A_inv).tolist() if controller.use_integral else None,
-        "alpha": list(controller.alpha), "control_dt": controller.control_dt,
-        "action_low": controller.action_low.tolist(), "action_high": controller.action_high.tolist(),
-    }
 
 
 @hydra.main(config_path="configs", config_name="config", version_base="1.3")
@@ -243,7 +521,7 @@ def main(cfg: DictConfig) -> dict:
         sys.exit(f"Invalid configuration: {err}")
     except KeyboardInterrupt:
         sys.exit(f"Interrupted. Continue with the same overrides plus: resume=true hydra.run.dir={out_dir}")
-    print(json.dumps(result))
+    print(json.dumps({k: v for k, v in result.items() if not isinstance(v, dict)}))
     return result
 
 

@@ -145,3 +145,102 @@ def test_arm_closed_form_forward_dynamics_matches_the_generic_solve(payload):
     q, qdot, u = (x.double() for x in torch.randn(3, 64, 2).unbind(0))
     generic = LagrangianSystem.forward_dynamics(arm, q, qdot, 10 * u)
     torch.testing.assert_close(arm.forward_dynamics(q, qdot, 10 * u), generic, rtol=1e-12, atol=1e-10)
+
+
+# ---------------------------------------------------------------------------------- references of the protocol
+from llearn_torchrl.envs import (  # noqa: E402
+    ChirpTrajectory,
+    MultiSineTrajectory,
+    RandomMultiSine,
+    SmoothStart,
+    SplineTrajectory,
+    Trajectory,
+    TrajectoryStack,
+    arm_trajectory,
+)
+from llearn_torchrl.envs.arm2dof import ARM_PROTOCOL, ARM_TRAJECTORIES  # noqa: E402
+from llearn_torchrl.evaluation import evaluate_suite  # noqa: E402
+
+
+@pytest.mark.parametrize("ref", [
+    ChirpTrajectory([0.5, 0.4], 0.3, 3.0, 5.0),
+    MultiSineTrajectory([[0.3, 0.1], [0.2, 0.2]], [[1.0, 2.5], [0.7, 3.1]], 5.0, phase=[[0.1, 0.2], [0.3, 0.4]]),
+    SmoothStart(SineTrajectory(0.5, [1.0, 2.0], 5.0), 1.0),
+    SplineTrajectory([0.0, 1.0, 2.5, 4.0], [[0.0, 0.0], [0.5, -0.3], [-0.2, 0.4], [0.1, 0.1]], 5.0),
+    RandomMultiSine(2, 5.0, amplitude=0.8, batch_size=()),
+])
+def test_new_references_derivatives_match_finite_differences(ref):
+    t = torch.linspace(0.05, 3.9, 60, dtype=torch.float64).unsqueeze(-1)
+    h = 1e-5
+    q_p, qd_p, _ = ref(t + h)
+    q_m, qd_m, _ = ref(t - h)
+    _, qd, qdd = ref(t)
+    torch.testing.assert_close((q_p - q_m) / (2 * h), qd, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close((qd_p - qd_m) / (2 * h), qdd, atol=1e-4, rtol=1e-4)
+
+
+def test_smooth_start_and_family_start_at_rest_and_the_family_redraws_only_reset_members():
+    family = RandomMultiSine(2, 5.0, amplitude=1.0, offset=(-1.0, 1.0), batch_size=6, seed=3)
+    q0, qd0, _ = family(torch.zeros(6, 1, dtype=torch.float64))
+    assert qd0.abs().max() == 0
+    before = family(torch.full((6, 1), 2.0, dtype=torch.float64))[0]
+    family.resample(torch.tensor([False, True, False, False, False, True]), torch.Generator().manual_seed(0))
+    after = family(torch.full((6, 1), 2.0, dtype=torch.float64))[0]
+    assert (after != before).any(-1).tolist() == [False, True, False, False, False, True]
+    member = family.member(1)  # a fixed copy of member 1
+    torch.testing.assert_close(member(torch.full((1, 1), 2.0, dtype=torch.float64))[0][0], after[1])
+
+
+def test_env_starts_every_system_at_rest_at_its_reference_start():
+    refs = TrajectoryStack({"a": SineTrajectory(0.2, 1.0, 2.0, n_dof=2, offset=[0.3, -0.4]),
+                            "b": QuinticTrajectory([0.5, 0.1], [0.0, 0.0], 1.0, 2.0)})
+    env = Arm2DOFEnv(refs, batch_size=2)
+    td = env.reset()
+    torch.testing.assert_close(td["q"], torch.tensor([[0.3, -0.4], [0.5, 0.1]]))
+    assert td["qdot"].abs().max() == 0
+    family_env = Arm2DOFEnv("random_sine", batch_size=4)
+    td = family_env.reset()
+    torch.testing.assert_close(td["q"], td["q_ref"])
+
+
+def test_a_stack_scores_each_reference_over_its_own_duration():
+    short, long = SineTrajectory(0.2, 2.0, 0.5, n_dof=2), SineTrajectory(0.2, 1.0, 1.5, n_dof=2)
+    env = Arm2DOFEnv(TrajectoryStack({"short": short, "long": long}), batch_size=2)
+    controller = LyapunovController(TwoLinkArm(), 20.0, 5.0, action_low=-30.0, action_high=30.0)
+    result = evaluate_suite(env, controller)
+    assert result.metrics["short"]["steps"] == 24 and result.metrics["long"]["steps"] == 72
+    assert result.plant_steps == 96 and result.transitions().shape == (96,)
+    alone = evaluate_suite(Arm2DOFEnv(TrajectoryStack({"short": short}), batch_size=1), controller)
+    assert alone.metrics["short"]["rmse"] == pytest.approx(result.metrics["short"]["rmse"], rel=1e-4)
+
+
+def test_the_lyapunov_fast_path_gives_the_tensordict_rollout_s_figures():
+    """evaluate_suite runs the controller on plain tensors; any other policy goes through env.rollout: same result."""
+    from tensordict.nn import TensorDictModuleBase
+
+    class Opaque(TensorDictModuleBase):  # hides the controller's type from evaluate_suite
+        def __init__(self, inner):
+            super().__init__()
+            self.inner, self.in_keys, self.out_keys = inner, inner.in_keys, inner.out_keys
+
+        def forward(self, td):
+            return self.inner(td)
+
+    controller = LyapunovController(TwoLinkArm(), 20.0, 5.0, A=0.01, action_low=-30.0, action_high=30.0)
+    env = controller.wrap_env(Arm2DOFEnv(TrajectoryStack({"q": arm_trajectory("quintic", duration=3.0),
+                                                          "c": arm_trajectory("chirp", duration=2.0)}), batch_size=2))
+    fast, slow = evaluate_suite(env, controller), evaluate_suite(env, Opaque(controller))
+    for name in ("q", "c"):
+        assert fast.metrics[name]["rmse"] == slow.metrics[name]["rmse"]
+        assert fast.metrics[name]["itae"] == slow.metrics[name]["itae"]
+
+
+def test_the_protocol_s_roles_are_disjoint_and_every_name_builds():
+    roles = ARM_PROTOCOL
+    assert roles["train"] not in roles["validation"] + roles["test"]
+    assert not set(roles["validation"]) & set(roles["test"])
+    for name in ARM_TRAJECTORIES:
+        ref = arm_trajectory(name, batch_size=(3,))
+        assert isinstance(ref, Trajectory) and ref.n_dof == 2
+    with pytest.raises(ValueError, match="Unknown arm trajectory"):
+        arm_trajectory("zigzag")

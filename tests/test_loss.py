@@ -20,9 +20,25 @@ def test_outputs_and_input_left_unchanged():
     data = _batch()
     before = data.clone()
     out = loss(data)
-    assert set(out.keys()) == {"loss_delan", "force_rmse"}
+    assert set(out.keys()) == {"loss_delan", "force_rmse", "force_relative_error"}
     assert out["loss_delan"].requires_grad and not out["force_rmse"].requires_grad
+    assert not out["force_relative_error"].requires_grad
     assert (data == before).all()
+
+
+def test_relative_force_error_is_the_error_over_the_force_rms():
+    """force_relative_error = RMS(u_hat - u) / RMS(u): a model predicting half the force is 50 % off."""
+    from llearn_torchrl.models import InverseDynamicsMLP
+
+    model = InverseDynamicsMLP(2, hidden_sizes=(4,))
+    loss = DeLaNLoss(model, control_dt=1 / 48)
+    data = _batch()
+    q, qdot, qddot, u = loss.samples(data)
+    with torch.no_grad():
+        u_hat = model.inverse_dynamics(q, qdot, qddot)
+        data["action"] = 2 * u_hat  # the model predicts exactly half of the applied force
+    out = loss(data)
+    assert float(out["force_relative_error"]) == pytest.approx(0.5, rel=1e-5)
 
 
 def test_gradients_reach_only_the_model():

@@ -111,20 +111,6 @@ def test_noisy_policy_in_sequence():
     assert not torch.allclose(noisy, clean)
 
 
-def test_stability_report_on_a_closed_loop():
-    from llearn_torchrl.stability import stability_report
-
-    model = DeLaN(2, hidden_sizes=(16, 16))
-    controller = LyapunovController(model, 20.0, 5.0, A=2.0, action_low=-1e6, action_high=1e6)
-    _, rollout = evaluate_tracking(controller.wrap_env(Arm2DOFEnv("quintic")), controller)
-    report = stability_report(controller, rollout)
-    assert report["min_eig_mass_matrix"] >= model.epsilon * 0.99
-    assert report["fraction_vdot_nonpositive"] == 1.0  # no saturation: V-dot = -s'Hs - alpha z'Az exactly
-    saturated = LyapunovController(model, 20.0, 5.0, action_low=-0.1, action_high=0.1)
-    _, rollout = evaluate_tracking(Arm2DOFEnv("quintic"), saturated)
-    assert stability_report(saturated, rollout)["fraction_vdot_nonpositive"] < 1.0
-
-
 def test_deployable_step_matches_the_module_and_survives_export(tmp_path):
     """ControllerStep gives the TensorDict module's action and d_hat update; a saved torch.export graph does too."""
     from llearn_torchrl import ControllerStep

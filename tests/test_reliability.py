@@ -32,9 +32,12 @@ def _entry(tmp_path, *overrides):
 
 
 @pytest.mark.parametrize("overrides, message", [
-    (["controller.H=-1.0"], "positive definite"),
-    (["collector.total_frames=100", "collector.frames_per_batch=200"], "smaller than one collection batch"),
-    (["env.trajectory=zigzag"], "Unknown trajectory 'zigzag'"),
+    (["controller.Lambda=20.0", "controller.H=-1.0"], "positive definite"),
+    (["collector.total_frames=100"], "smaller than one collection batch"),
+    (["env.test_trajectories=[sine,zigzag]"], "Unknown trajectory 'zigzag'"),
+    (["protocol=paper", "env.trajectory=zigzag"], "Unknown trajectory 'zigzag'"),
+    (["env.test_trajectories=[sine,validation_sine]"], "more than one role"),
+    (["controller.H=5.0"], "set both Lambda and H"),
     (["noise.sigma_init=-1.0"], "sigma_init must be finite and >= 0"),
 ])
 def test_invalid_configuration_stops_before_any_work(tmp_path, overrides, message):
@@ -54,14 +57,12 @@ def test_unknown_env_is_named(tmp_path):
 
 def test_checkpoint_with_another_model_shape_is_rejected(tmp_path):
     model = DeLaN(2, hidden_sizes=(8,))
-    controller = LyapunovController(model, 20.0, 5.0)
     path = tmp_path / "checkpoint.pt"
     save_atomic({"format_version": 1, "env": "arm2dof", "trajectory": "sine", "algo": "llearn", "n_dof": 2,
                  "model_kwargs": {"hidden_sizes": [16]}, "model_state": model.state_dict(),
                  "controller_kwargs": {"Lambda": 20.0, "H": 5.0}}, path)
     with pytest.raises(ValueError, match="does not match its model shape"):
         load_controller(path)
-    assert controller is not None
 
 
 def test_controller_refuses_to_emit_nan():
@@ -79,8 +80,8 @@ def _trainer(env, model, total=192, per_batch=96, **kwargs):
     return LLearningTrainer(
         collector=make_collector(env, controller, noise, frames_per_batch=per_batch, total_frames=total),
         loss_module=DeLaNLoss(model, control_dt=1 / 48), optimizer=make_optimizer(model, lr=1e-3),
-        replay_buffer=make_replay_buffer(total, 32), controller=controller,
-        eval_env=Arm2DOFEnv("quintic"), progress=False, **kwargs,
+        replay_buffer=make_replay_buffer(10 * total, 32), controller=controller,
+        validation_env=Arm2DOFEnv("quintic"), progress=False, **kwargs,
     )
 
 
@@ -89,8 +90,10 @@ def test_diverging_episodes_are_dropped_counted_and_training_goes_on():
     trainer = _trainer(env, DeLaN(2, hidden_sizes=(8,)), updates_per_iteration=2)
     summary = trainer.train()
     assert summary["diverged_transitions"] > 0
-    assert summary["samples"] == 192
-    assert summary["transitions_stored"] + summary["diverged_transitions"] == 192
+    assert summary["collected"] == 192 and summary["validation_steps"] > 0
+    assert summary["samples"] == 192 + summary["validation_steps"]  # the validation rollouts are plant steps too
+    # every plant step is either stored (collection and validation alike) or dropped and counted
+    assert summary["transitions_stored"] + summary["diverged_transitions"] == summary["samples"]
 
 
 def test_nan_loss_stops_training_and_keeps_the_last_good_state():

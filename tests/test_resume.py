@@ -10,8 +10,10 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-ARGS = ["+env=arm2dof", "env.trajectory=quintic", "collector.total_frames=480", "collector.frames_per_batch=96",
-        "algo.updates_per_iteration=20", "logger=none", "progress=false", "plot=false", "env.num_envs=8"]
+# 80 identification + 5 x 144 collected + 5 x 240 validation = 2000 plant steps (the split protocol)
+ARGS = ["+env=arm2dof", "env.test_trajectories=[quintic]", "collector.total_frames=2000", "collector.iterations=5",
+        "algo.updates_per_iteration=20", "algo.ablations=[]", "logger=none", "progress=false", "plot=false",
+        "env.num_envs=8"]
 
 
 def _cmd(run_dir, *extra):
@@ -21,7 +23,10 @@ def _cmd(run_dir, *extra):
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT], ids=["KILL", "TERM", "INT"])
 def test_killed_run_resumes_with_exact_sample_count(tmp_path, sig):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(_cmd(tmp_path), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    # A shell that starts pytest in the background ignores SIGINT, and a child inherits that; Python installs its
+    # KeyboardInterrupt handler only where SIGINT is at its default, so the child gets the default back first.
+    proc = subprocess.Popen(_cmd(tmp_path), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     state = tmp_path / "state.pt"
     deadline = time.time() + 240
     while not state.exists() and time.time() < deadline and proc.poll() is None:
@@ -33,8 +38,8 @@ def test_killed_run_resumes_with_exact_sample_count(tmp_path, sig):
     done = subprocess.run(_cmd(tmp_path, "resume=true"), env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     result = json.loads((tmp_path / "eval.json").read_text())
-    assert result["samples"] == 480
-    assert result["transitions_stored"] + result["diverged_transitions"] == 480
+    assert result["samples"] == 2000 and result["collected"] == 720 and result["validation_steps"] == 1200
+    assert result["transitions_stored"] + result["diverged_transitions"] == 2000
     assert result["iterations"] == 5
 
 

@@ -1,4 +1,5 @@
 import json
+import math
 import os
 import subprocess
 import sys
@@ -8,11 +9,17 @@ from pathlib import Path
 import pytest
 import torch
 
-from llearn_torchrl import evaluate_tracking, load_controller
+from llearn_torchrl import TrajectoryStack, evaluate_suite, load_controller
 from llearn_torchrl.envs import Arm2DOFEnv
+from llearn_torchrl.envs.registry import make_env, reference
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["collector.total_frames=96", "collector.frames_per_batch=48", "env.trajectory=quintic", "progress=false"]
+# the paper's protocol at a tiny budget: one reference (the quintic) trained, selected and scored
+TINY = ["protocol=paper", "collector.total_frames=96", "env.paper.iterations=2", "env.paper.updates_per_iteration=3",
+        "env.trajectory=quintic", "progress=false"]
+# the split protocol at a tiny budget: 48 identification + 2 x 336 collected + 2 x 240 validation = 1200 plant steps
+SPLIT = ["collector.total_frames=1200", "collector.iterations=2", "env.test_trajectories=[quintic,chirp]",
+         "algo.updates_per_iteration=3", "progress=false"]
 
 
 def _train(tmp_path, *overrides, check=True):
@@ -25,16 +32,26 @@ def _train(tmp_path, *overrides, check=True):
 
 
 def test_tiny_llearn_run_writes_outputs_and_checkpoint_reloads(tmp_path):
-    _train(tmp_path, "+env=arm2dof", "algo.updates_per_iteration=3", *TINY)
+    _train(tmp_path, "+env=arm2dof", *SPLIT)
     result = json.loads((tmp_path / "eval.json").read_text())
-    assert {"env", "trajectory", "algo", "seed", "samples", "rmse", "itae", "train_time_s"} <= result.keys()
-    assert result["samples"] == 96 and result["algo"] == "llearn" and result["trajectory"] == "quintic"
-    assert (tmp_path / "tracking.png").stat().st_size > 10_000
-    assert json.loads((tmp_path / "stability.json").read_text())["min_eig_mass_matrix"] > 0
+    assert {"env", "trajectory", "algo", "seed", "samples", "rmse", "itae", "train_time_s", "wall_s", "test",
+            "ablations", "gains", "scales"} <= result.keys()
+    assert result["algo"] == "llearn" and result["protocol"] == "split" and result["trajectory"] == "quintic"
+    # every plant step is counted, validation rollouts included, and the budget is spent exactly
+    assert result["identification_steps"] == 48 and result["collected"] == 672 and result["validation_steps"] == 480
+    assert result["samples"] == 1200
+    assert result["transitions_stored"] + result["diverged_transitions"] == 1200
+    assert set(result["test"]) == {"quintic", "chirp"} and result["rmse"] == result["test"]["quintic"]["rmse"]
+    assert set(result["ablations"]) == {"oracle", "modelfree", "untrained", "mlp"}
+    assert all(set(rows) == {"quintic", "chirp"} for rows in result["ablations"].values())
+    assert (tmp_path / "tracking.png").stat().st_size > 10_000 and (tmp_path / "tracking_test.png").exists()
+    stability = json.loads((tmp_path / "stability.json").read_text())
+    assert stability["min_eig_mass_matrix"] > 0 and isinstance(stability["passed"], bool)
     assert torch.load(tmp_path / "rollout.pt", weights_only=False)["next"]["q"].shape == (480, 2)
     controller, meta = load_controller(tmp_path / "checkpoint.pt", env="arm2dof")
-    metrics, _ = evaluate_tracking(controller.wrap_env(Arm2DOFEnv("quintic")), controller)
-    assert metrics["rmse"] == pytest.approx(result["rmse"], rel=1e-5)
+    # the same suite env as the run's (batched numerics differ in the last bits from a batch-1 env's)
+    suite = make_env("arm2dof", TrajectoryStack({n: reference("arm2dof", n) for n in ("quintic", "chirp")}), batch_size=2)
+    assert evaluate_suite(suite, controller).metrics["quintic"]["rmse"] == pytest.approx(result["rmse"], rel=1e-5)
     with pytest.raises(ValueError, match="trained on env 'arm2dof'"):
         load_controller(tmp_path / "checkpoint.pt", env="crazyflie")
     assert list((tmp_path).rglob("*.csv")), "csv logger wrote nothing"
@@ -47,6 +64,16 @@ def test_oracle_run_and_wandb_offline(tmp_path):
     assert list((tmp_path / "wandb").glob("offline-run-*"))
 
 
+def test_modelfree_run_identifies_its_gains_and_counts_the_steps(tmp_path):
+    """algo=modelfree: D = C = G = 0, gains from an identified diagonal inertia (plant steps, counted), no true model."""
+    _train(tmp_path, "+env=arm2dof", "algo=modelfree", "env.test_trajectories=[quintic]", "collector.total_frames=2000",
+           "logger=none", "plot=false", "progress=false")
+    result = json.loads((tmp_path / "eval.json").read_text())
+    assert result["algo"] == "modelfree" and result["samples"] == result["identification_steps"] == 80
+    assert 0 < result["scales"]["diagonal_inertia"][1] < result["scales"]["diagonal_inertia"][0]  # the arm: D22 < D11
+    assert math.isfinite(result["rmse"]) and result["rmse"] > 1e-3  # tracks, but far from the oracle (~1e-4 here)
+
+
 def test_missing_env_lists_the_available_ones(tmp_path):
     proc = _train(tmp_path, check=False)
     assert proc.returncode != 0
@@ -54,7 +81,7 @@ def test_missing_env_lists_the_available_ones(tmp_path):
 
 
 def test_invalid_configuration_is_one_clear_message(tmp_path):
-    proc = _train(tmp_path, "+env=arm2dof", "env.trajectory=zigzag", "logger=none", check=False)
+    proc = _train(tmp_path, "+env=arm2dof", "env.test_trajectories=[zigzag]", "logger=none", check=False)
     assert proc.returncode != 0
     assert "Invalid configuration" in proc.stderr and "zigzag" in proc.stderr
     assert "Traceback" not in proc.stderr
@@ -72,7 +99,7 @@ def test_pendulum_example_trains_and_tracks():
     finally:
         sys.path.pop(0)
     torch.manual_seed(0)
-    out = pendulum.main(frames=1000, frames_per_batch=500, updates=150)
+    out = pendulum.main(frames=1000, iterations=2, updates=150)
     assert out["llearn"]["rmse"] < 3 * out["oracle"]["rmse"] + 0.01
 
 
@@ -80,7 +107,7 @@ def test_same_seed_same_figures(tmp_path):
     runs = []
     for name in ("a", "b"):
         out = tmp_path / name
-        _train(out, "+env=arm2dof", "algo.updates_per_iteration=5", "logger=none", "plot=false", "seed=3", *TINY)
+        _train(out, "+env=arm2dof", "logger=none", "plot=false", "seed=3", *TINY)
         runs.append(json.loads((out / "eval.json").read_text()))
     assert runs[0]["rmse"] == runs[1]["rmse"] and runs[0]["itae"] == runs[1]["itae"]
 
@@ -90,17 +117,20 @@ def test_api_doc_example_runs():
     code = text.split("```python", 1)[1].split("```", 1)[0]
     namespace: dict = {}
     exec(compile(code, "docs/api.md", "exec"), namespace)
-    assert namespace["trainer"].frames == 2000
+    assert namespace["trainer"].samples == 2000
 
 
 def test_tiny_crazyflie_run_writes_outputs(tmp_path):
-    _train(tmp_path, "+env=crazyflie", "collector.total_frames=96", "collector.frames_per_batch=48",
-           "algo.updates_per_iteration=3", "env.trajectory=sine", "logger=none", "progress=false")
+    _train(tmp_path, "+env=crazyflie", "collector.total_frames=1200", "collector.iterations=2", "env.num_workers=1",
+           "algo.updates_per_iteration=3", "env.test_trajectories=[agile_sine]", "algo.ablations=[modelfree]",
+           "logger=none", "progress=false")
     result = json.loads((tmp_path / "eval.json").read_text())
-    assert result["env"] == "crazyflie" and result["samples"] == 96
+    assert result["env"] == "crazyflie" and result["samples"] == 1200 and set(result["ablations"]) == {"modelfree"}
     assert (tmp_path / "tracking.png").exists() and (tmp_path / "checkpoint.pt").exists()
     controller, _ = load_controller(tmp_path / "checkpoint.pt", env="crazyflie")
-    assert controller.model.energy_scale == pytest.approx(1e-5)
+    # the energy unit comes from the identification phase, not from the URDF: within 3x of the drone's ~1.4e-5 kg m^2
+    assert controller.model.energy_scale == pytest.approx(result["scales"]["inertia_scale"])
+    assert 5e-6 < controller.model.energy_scale < 5e-5
 
 
 def test_two_collection_processes_collect_the_exact_budget():
@@ -124,10 +154,11 @@ def test_two_collection_processes_collect_the_exact_budget():
                                total_frames=192, num_workers=2)
     trainer = LLearningTrainer(
         collector=collector, loss_module=DeLaNLoss(model, control_dt=eval_env.control_dt),
-        optimizer=make_optimizer(model, lr=1e-3), replay_buffer=make_replay_buffer(1000, 32), controller=controller,
-        eval_env=controller.wrap_env(eval_env), updates_per_iteration=2, progress=False, noise=noise)
+        optimizer=make_optimizer(model, lr=1e-3), replay_buffer=make_replay_buffer(10_000, 32), controller=controller,
+        validation_env=controller.wrap_env(eval_env), updates_per_iteration=2, progress=False, noise=noise,
+        store_validation=False)
     summary = trainer.train()
-    assert summary["samples"] == 192 and summary["transitions_stored"] == 192 and summary["updates"] == 4
+    assert summary["collected"] == 192 and summary["transitions_stored"] == 192 and summary["updates"] == 4
     assert int(noise.frames) == 192
 
 
@@ -137,7 +168,7 @@ def _wrapped_arm(controller):
 
 def test_api_doc_deployment_example_runs(tmp_path):
     """docs/api.md "Deploying the controller": compile and export a trained run's controller, as written there."""
-    _train(tmp_path / "run", "+env=arm2dof", "algo.updates_per_iteration=2", "logger=none", "plot=false", *TINY)
+    _train(tmp_path / "run", "+env=arm2dof", "logger=none", "plot=false", *TINY)
     text = (ROOT / "docs" / "api.md").read_text()
     code = text.split("## Deploying the controller", 1)[1].split("```python", 1)[1].split("```", 1)[0]
     code = code.replace("outputs/.../checkpoint.pt", str(tmp_path / "run" / "checkpoint.pt"))

@@ -10,11 +10,25 @@ from llearn_torchrl.envs.crazyflie import (
 from llearn_torchrl.envs.gym import TrackingGymEnv, register_envs
 from llearn_torchrl.envs.rigid_body import RigidBodyTrackingEnv, TwoLinkArm
 from llearn_torchrl.envs.tracking import TrackingEnvBase
-from llearn_torchrl.envs.trajectories import QuinticTrajectory, SineTrajectory, StepTrajectory, Trajectory
+from llearn_torchrl.envs.trajectories import (
+    ChirpTrajectory,
+    MultiSineTrajectory,
+    QuinticTrajectory,
+    RandomMultiSine,
+    SineTrajectory,
+    SmoothStart,
+    SplineTrajectory,
+    StepTrajectory,
+    Trajectory,
+    TrajectoryStack,
+    random_spline,
+)
 from llearn_torchrl.systems import LagrangianSystem  # re-exported: the protocol lives in llearn_torchrl.systems
 
 __all__ = [
     "CRAZYFLIE_TRAJECTORIES", "CrazyflieAttitude", "CrazyflieEnv", "CrazyflieParameters", "crazyflie_trajectory",
     "ARM_TRAJECTORIES", "Arm2DOFEnv", "arm_trajectory", "LagrangianSystem", "RigidBodyTrackingEnv", "TwoLinkArm",
     "TrackingEnvBase", "TrackingGymEnv", "register_envs", "QuinticTrajectory", "SineTrajectory", "StepTrajectory", "Trajectory",
+    "ChirpTrajectory", "MultiSineTrajectory", "RandomMultiSine", "SmoothStart", "SplineTrajectory", "TrajectoryStack",
+    "random_spline",
 ]

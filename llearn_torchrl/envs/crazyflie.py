@@ -27,10 +27,19 @@ import pybullet as p
 import torch
 
 from llearn_torchrl.envs.tracking import TrackingEnvBase
-from llearn_torchrl.envs.trajectories import SineTrajectory, StepTrajectory, Trajectory
+from llearn_torchrl.envs.trajectories import RandomMultiSine, SineTrajectory, SmoothStart, StepTrajectory, Trajectory
 from llearn_torchrl.systems import LagrangianSystem
 
-CRAZYFLIE_TRAJECTORIES = ("step", "sine")
+CRAZYFLIE_TRAJECTORIES = (
+    "step", "sine", "agile_sine", "agile_lissajous", "agile_yaw", "random_attitude", "validation_attitude",
+)
+#: The split protocol's references (``configs/env/crazyflie.yaml``): large-attitude training family, a fixed draw
+#: of it for validation, and the scored suite: the paper's step and sine plus the ``agile`` family (roll and pitch
+#: up to about 1 rad, fast yaw), where W(q) and the gyroscopic terms matter.
+CRAZYFLIE_PROTOCOL = {
+    "train": "random_attitude", "validation": ["validation_attitude"],
+    "test": ["step", "sine", "agile_sine", "agile_lissajous", "agile_yaw"],
+}
 CF2X_URDF = Path(__file__).resolve().parent / "assets" / "cf2x.urdf"
 
 
@@ -202,13 +211,26 @@ class CrazyflieAttitude(LagrangianSystem):
 
 
 # ------------------------------------------------------------------------------------------ trajectories
-def crazyflie_trajectory(name: str, **overrides) -> Trajectory:
-    """The Crazyflie's attitude references ``(roll, pitch, yaw)`` in rad, 10 s each (Fig. 4).
+def crazyflie_trajectory(name: str, *, batch_size=(), **overrides) -> Trajectory:
+    """The Crazyflie's attitude references ``(roll, pitch, yaw)`` in rad, by name.
+
+    The paper's (Fig. 4), 10 s each:
 
     * ``step``: yaw held at 0; ``(roll, pitch)`` = (0, 0) for 0-2 s, then (0.2, 0.2), (-0.2, 0.2), (-0.2, -0.2),
       (0.2, -0.2), 2 s each (keyword overrides: ``times``, ``values``, ``duration``).
     * ``sine``: roll ``0.2 sin(pi t)``, pitch ``0.2 sin(pi t / 2)``, yaw ``0.2 t`` (overrides: any
       :class:`~llearn_torchrl.envs.SineTrajectory` argument, e.g. ``amplitude=[0.1, 0.1, 0.0]``).
+
+    The ``agile`` test family, each blended in from rest over 1 s (:class:`~llearn_torchrl.envs.SmoothStart`), 10 s:
+
+    * ``agile_sine``: roll ``sin(pi t)``, pitch ``sin(pi t / 2)``, yaw ``2 t``;
+    * ``agile_lissajous``: roll ``0.9 sin(2.5 t)``, pitch ``0.7 sin(1.7 t + 1)``, yaw ``1.5 t``;
+    * ``agile_yaw``: roll ``0.5 sin(pi t)``, pitch ``0.5 sin(0.8 pi t)``, yaw ``4 t``.
+
+    Training and validation (never scored): ``random_attitude``, a :class:`~llearn_torchrl.envs.RandomMultiSine`
+    family of 5 s members (three sines per axis, 0.5-4 rad/s, excursions up to 1 rad, and a yaw drift of -4 to 4
+    rad/s, so that training visits every heading; one member per drone, redrawn at every episode start), and
+    ``validation_attitude``, one fixed member drawn with seed 1000.
 
     Examples:
         >>> import torch
@@ -226,6 +248,20 @@ def crazyflie_trajectory(name: str, **overrides) -> Trajectory:
         kwargs = {"amplitude": [0.2, 0.2, 0.0], "frequency": [math.pi, math.pi / 2, 0.0], "rate": [0.0, 0.0, 0.2],
                   "duration": 10.0}
         return SineTrajectory(**{**kwargs, **overrides})
+    agile = {
+        "agile_sine": {"amplitude": [1.0, 1.0, 0.0], "frequency": [math.pi, math.pi / 2, 0.0], "rate": [0.0, 0.0, 2.0]},
+        "agile_lissajous": {"amplitude": [0.9, 0.7, 0.0], "frequency": [2.5, 1.7, 0.0], "phase": [0.0, 1.0, 0.0],
+                            "rate": [0.0, 0.0, 1.5]},
+        "agile_yaw": {"amplitude": [0.5, 0.5, 0.0], "frequency": [math.pi, 0.8 * math.pi, 0.0], "rate": [0.0, 0.0, 4.0]},
+    }
+    if name in agile:
+        return SmoothStart(SineTrajectory(**{**agile[name], "duration": 10.0, **overrides}), 1.0)
+    family = {"n_dof": 3, "duration": 5.0, "amplitude": 1.0, "frequency": (0.5, 4.0), "components": 3, "ramp_time": 1.0,
+              "rate": ([0.0, 0.0, -4.0], [0.0, 0.0, 4.0])}
+    if name == "random_attitude":
+        return RandomMultiSine(**{**family, "batch_size": batch_size, **overrides})
+    if name == "validation_attitude":
+        return RandomMultiSine(**{**family, "batch_size": 1, "seed": 1000, **overrides}).member(0)
     raise ValueError(f"Unknown Crazyflie trajectory {name!r}: expected one of {list(CRAZYFLIE_TRAJECTORIES)}.")
 
 
@@ -253,12 +289,13 @@ class CrazyflieEnv(TrackingEnvBase):
 
     Observations: ``q`` are PyBullet's Euler angles with yaw unwrapped (continuous, so the ``sine`` yaw ramp can be
     tracked past pi), ``qdot = W^{-1} R^\top \omega_{world}`` (PyBullet reports world-frame angular velocity), plus
-    ``rpm`` (the four rotor speeds of the last substep, zeros at reset). The drone starts level and at rest at
-    ``start_height``; no ground plane is loaded, so nothing can touch the ground, and the drone flies on its thrust
+    ``rpm`` (the four rotor speeds of the last substep, zeros at reset). The drone starts at rest at its reference's
+    initial attitude ``q_ref(0)`` (level for every shipped reference) at ``start_height``; no ground plane is
+    loaded, so nothing can touch the ground, and the drone flies on its thrust
     under gravity. See :class:`~llearn_torchrl.envs.TrackingEnvBase` for the other keys.
 
     Args:
-        trajectory: ``"step"``, ``"sine"`` or a 3-coordinate :class:`~llearn_torchrl.envs.Trajectory`.
+        trajectory: a name of :func:`crazyflie_trajectory` or a 3-coordinate :class:`~llearn_torchrl.envs.Trajectory`.
         batch_size: number of drones, each in its own PyBullet client (keep it small: they run sequentially).
         params: physical constants (the URDF must carry the same mass and inertia).
         torque_limit: ``(roll, pitch, yaw)`` limits of ``|u|`` in N m; default
@@ -301,7 +338,7 @@ class CrazyflieEnv(TrackingEnvBase):
     ) -> None:
         self.trajectory_name = trajectory if isinstance(trajectory, str) else type(trajectory).__name__
         if isinstance(trajectory, str):
-            trajectory = crazyflie_trajectory(trajectory)
+            trajectory = crazyflie_trajectory(trajectory, batch_size=batch_size)
         if trajectory.n_dof != 3:
             raise ValueError(
                 f"CrazyflieEnv: expected a trajectory of 3 coordinates (roll, pitch, yaw), got {trajectory.n_dof}."
@@ -388,12 +425,13 @@ class CrazyflieEnv(TrackingEnvBase):
 
     def _on_reset(self, mask: torch.Tensor) -> None:
         idx = mask.reshape(-1).nonzero().flatten().tolist()
-        pos = self._position.view(-1, 3)
-        for i in idx:
+        pos, attitude = self._position.view(-1, 3), self._q.view(-1, 3).tolist()
+        for i in idx:  # at rest at the attitude _initial_state chose (the reference's start)
             cid, body = self._clients[i], self._bodies[i]
-            p.resetBasePositionAndOrientation(body, [0, 0, self.start_height], [0, 0, 0, 1], physicsClientId=cid)
+            orientation = p.getQuaternionFromEuler(attitude[i])
+            p.resetBasePositionAndOrientation(body, [0, 0, self.start_height], orientation, physicsClientId=cid)
             p.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
-            self._yaw[i] = 0.0
+            self._yaw[i] = attitude[i][2]
             pos[i] = torch.tensor([0.0, 0.0, self.start_height], dtype=self.dtype)
 
     def _simulate(self, u: torch.Tensor) -> dict[str, torch.Tensor]:

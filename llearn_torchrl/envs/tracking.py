@@ -26,12 +26,16 @@ from llearn_torchrl.envs.trajectories import Trajectory
 class TrackingEnvBase(EnvBase):
     """Common specs, references, reward and bookkeeping of a batched tracking environment.
 
-    Subclasses implement :meth:`_initial_state` and :meth:`_simulate` on plain batched tensors; this class turns
-    them into a TorchRL ``EnvBase`` with partial resets. The state lives in the environment (like a physics engine),
-    not in the tensordict.
+    Subclasses implement :meth:`_simulate` (and may override :meth:`_initial_state`) on plain batched tensors; this
+    class turns them into a TorchRL ``EnvBase`` with partial resets. The state lives in the environment (like a
+    physics engine), not in the tensordict. Each episode starts at rest at the reference's start ``q_ref(0)``.
+    :meth:`reset_systems`, :meth:`advance` and :meth:`measure` are the same episode on plain tensors, without
+    TensorDict bookkeeping (the evaluation's fast path).
 
     Args:
-        trajectory: the reference to track; its ``duration`` sets the episode length.
+        trajectory: the reference to track; its ``duration`` sets the episode length. A family
+            (:class:`~llearn_torchrl.envs.RandomMultiSine`) or a :class:`~llearn_torchrl.envs.TrajectoryStack`
+            gives each system its own reference and episode length.
         action_low, action_high: generalised-force limits, one per coordinate (or a scalar).
         control_dt: seconds per control step (the action is held over it).
         batch_size: number of independent systems simulated side by side.
@@ -78,11 +82,11 @@ class TrackingEnvBase(EnvBase):
         super().__init__(batch_size=batch_size, device=device)
         if control_dt <= 0:
             raise ValueError(f"control_dt: expected a positive number of seconds, got {control_dt}.")
-        self.trajectory = trajectory
         self.n_dof = trajectory.n_dof
         self.control_dt = float(control_dt)
-        self.horizon = int(round(trajectory.duration / control_dt))
         self.dtype = dtype
+        self._steps = torch.zeros((*self.batch_size, 1), dtype=torch.long)
+        self.trajectory = trajectory
         self.reward_scales = tuple(float(s) for s in reward_scales)
         self.reward_weights = tuple(float(w) for w in reward_weights)
         self.max_velocity = float(max_velocity)
@@ -99,7 +103,27 @@ class TrackingEnvBase(EnvBase):
         shape = (*self.batch_size, self.n_dof)
         self._q = torch.zeros(shape, dtype=dtype)
         self._qdot = torch.zeros(shape, dtype=dtype)
-        self._steps = torch.zeros((*self.batch_size, 1), dtype=torch.long)
+
+    # ------------------------------------------------------------- reference
+    @property
+    def trajectory(self) -> Trajectory:
+        """The reference; assigning a new one (of the same ``n_dof``) takes effect at the next reset."""
+        return self._trajectory
+
+    @trajectory.setter
+    def trajectory(self, trajectory: Trajectory) -> None:
+        if trajectory.n_dof != self.n_dof:
+            raise ValueError(f"trajectory: expected {self.n_dof} coordinates, got a reference with {trajectory.n_dof}.")
+        if trajectory.batch_shape and trajectory.batch_shape != self.batch_size:
+            raise ValueError(
+                f"trajectory: a reference batched as {tuple(trajectory.batch_shape)} needs an env of that batch_size, "
+                f"got batch_size {tuple(self.batch_size)}."
+            )
+        self._trajectory = trajectory
+        steps = torch.round(trajectory.durations() / self.control_dt).to(torch.long)
+        #: control steps of each system's episode ([*B, 1]); ``horizon`` is the longest
+        self.horizons = steps.expand(self.batch_size).unsqueeze(-1).clone()
+        self.horizon = int(self.horizons.max()) if self.horizons.numel() else int(steps.max())
 
     # ------------------------------------------------------------------ specs
     def _make_specs(self, low: torch.Tensor, high: torch.Tensor) -> None:
@@ -132,17 +156,19 @@ class TrackingEnvBase(EnvBase):
         return {}
 
     def _initial_state(self, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(q, qdot)`` for the ``mask.sum()`` systems being reset. Default: at rest at ``q_ref(0)``."""
-        n = int(mask.sum())
-        q0, _, _ = self.trajectory(torch.zeros(n, 1, dtype=self.dtype))
-        return torch.zeros_like(q0), torch.zeros_like(q0)
+        """``(q, qdot)`` for the ``mask.sum()`` systems being reset: at rest at their reference's start ``q_ref(0)``."""
+        q0 = self.trajectory(torch.zeros((*self.batch_size, 1), dtype=torch.float64))[0].to(self.dtype)
+        q0 = q0.expand(*self.batch_size, self.n_dof)[mask]
+        return q0, torch.zeros_like(q0)
 
     def _simulate(self, u: torch.Tensor) -> None:
         """Advance ``self._q``, ``self._qdot`` by one control step under the held generalised force ``u``."""
         raise NotImplementedError
 
     # ----------------------------------------------------------- env logic
-    def _observe(self, extra: dict | None = None) -> TensorDict:
+    def measure(self) -> dict[str, torch.Tensor]:
+        """The measured state and the reference now, as plain tensors: ``q``, ``qdot`` (with the sensor noise),
+        ``q_ref``, ``qdot_ref``, ``qddot_ref`` and ``time`` (seconds since each system's episode started)."""
         time = self._steps.to(self.dtype) * self.control_dt
         q_ref, qdot_ref, qddot_ref = self.trajectory(time)
         # Copies: the state is updated in place at reset, which must not rewrite data already handed out.
@@ -151,26 +177,36 @@ class TrackingEnvBase(EnvBase):
         if sq > 0 or sqd > 0:
             q = q + sq * torch.randn(q.shape, generator=self._rng, dtype=q.dtype)
             qdot = qdot + sqd * torch.randn(qdot.shape, generator=self._rng, dtype=q.dtype)
-        obs = torch.cat([q, qdot, q_ref - q, qdot_ref - qdot, time / self.trajectory.duration], -1)
-        out = {
-            "q": q, "qdot": qdot, "q_ref": q_ref, "qdot_ref": qdot_ref, "qddot_ref": qddot_ref, "time": time,
-            "observation": obs,
-        }
+        return {"q": q, "qdot": qdot, "q_ref": q_ref, "qdot_ref": qdot_ref, "qddot_ref": qddot_ref, "time": time}
+
+    def _observe(self, extra: dict | None = None) -> TensorDict:
+        out = self.measure()
+        q, qdot, time = out["q"], out["qdot"], out["time"]
+        out["observation"] = torch.cat([q, qdot, out["q_ref"] - q, out["qdot_ref"] - qdot,
+                                        time / self.trajectory.duration], -1)
         if extra:
             out.update(extra)
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
+    def reset_systems(self, mask: torch.Tensor | None = None) -> None:
+        """Start the episode of the systems in ``mask`` (``[*B]``, default all): a family reference draws new
+        members for them, and they start at rest at their reference's ``q_ref(0)`` (:meth:`_initial_state`)."""
+        if mask is None:
+            mask = torch.ones(self.batch_size, dtype=torch.bool)
+        if not mask.any():
+            return
+        self.trajectory.resample(mask, self._rng)
+        q0, qdot0 = self._initial_state(mask)
+        self._q[mask] = q0.to(self.dtype)
+        self._qdot[mask] = qdot0.to(self.dtype)
+        self._steps[mask] = 0
+        self._on_reset(mask)
+
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
-        if mask is None:
-            mask = torch.ones((*self.batch_size, 1), dtype=torch.bool)
-        mask = mask.reshape(*self.batch_size, -1).any(-1)
-        if mask.any():
-            q0, qdot0 = self._initial_state(mask)
-            self._q[mask] = q0.to(self.dtype)
-            self._qdot[mask] = qdot0.to(self.dtype)
-            self._steps[mask] = 0
-            self._on_reset(mask)
+        if mask is not None:
+            mask = mask.reshape(*self.batch_size, -1).any(-1)
+        self.reset_systems(mask)
         zeros = lambda d: torch.zeros((*self.batch_size, d), dtype=self.dtype)  # noqa: E731
         out = self._observe({"u_applied": zeros(self.n_dof), **{k: zeros(d) for k, d in self._extra_observations().items()}})
         false = torch.zeros((*self.batch_size, 1), dtype=torch.bool)
@@ -180,13 +216,20 @@ class TrackingEnvBase(EnvBase):
     def _on_reset(self, mask: torch.Tensor) -> None:
         """Hook for subclasses whose simulator keeps state of its own (e.g. a physics engine)."""
 
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        u = tensordict.get("action")
+    def advance(self, u: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
+        """One control step on plain tensors, without TensorDict bookkeeping (the fast path of evaluation).
+
+        Clips ``u`` to the actuator limits, simulates, and returns ``(extra, terminated, truncated)``: ``extra``
+        holds ``u_applied`` (the force applied) and the subclass's extra entries; ``terminated`` (``[*B, 1]``) marks
+        a diverged system (non-finite state or ``|qdot| > max_velocity``, its state then zeroed to stay finite) or
+        one beyond ``max_tracking_error``; ``truncated`` one at the end of its reference. Read the new state with
+        :meth:`measure`.
+        """
         if u.shape[-1] != self.n_dof:
             raise ValueError(f"action: expected {self.n_dof} generalised forces per system, got shape {tuple(u.shape)}.")
         u = torch.nan_to_num(u.to(self.dtype), nan=0.0)
         u = torch.maximum(torch.minimum(u, self.action_high), self.action_low)
-        extra = self._simulate(u) or {}
+        extra = {"u_applied": u, **(self._simulate(u) or {})}
         self._steps += 1
         diverged = ~(torch.isfinite(self._q).all(-1) & torch.isfinite(self._qdot).all(-1))
         diverged |= (self._qdot.abs() > self.max_velocity).any(-1)
@@ -195,12 +238,16 @@ class TrackingEnvBase(EnvBase):
             self._q.copy_(torch.nan_to_num(self._q, nan=0.0, posinf=0.0, neginf=0.0))
             self._qdot.copy_(torch.nan_to_num(self._qdot, nan=0.0, posinf=0.0, neginf=0.0).clamp(
                 -self.max_velocity, self.max_velocity))
-        out = self._observe({"u_applied": u, **extra})
         terminated = diverged.unsqueeze(-1)
         if self.max_tracking_error is not None:
-            lost = ((out["q_ref"] - self._q).abs() > self.max_tracking_error).any(-1, keepdim=True)
+            time = self._steps.to(self.dtype) * self.control_dt
+            lost = ((self.trajectory(time)[0] - self._q).abs() > self.max_tracking_error).any(-1, keepdim=True)
             terminated = terminated | lost
-        truncated = self._steps >= self.horizon
+        return extra, terminated, self._steps >= self.horizons
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        extra, terminated, truncated = self.advance(tensordict.get("action"))
+        out = self._observe(extra)
         out.update({
             "reward": self._reward(out),
             "terminated": terminated, "truncated": truncated, "done": terminated | truncated,

@@ -1,4 +1,5 @@
-"""Dynamics models."""
+"""Dynamics models: the learned Lagrangian and the ablations' models."""
+from llearn_torchrl.models.ablations import InverseDynamicsMLP, ModelFree
 from llearn_torchrl.models.delan import DeLaN
 
-__all__ = ["DeLaN"]
+__all__ = ["DeLaN", "InverseDynamicsMLP", "ModelFree"]

@@ -1,5 +1,6 @@
-"""Policy modules: the Lyapunov tracking controller and the annealed exploration noise."""
+"""Policy modules: the Lyapunov tracking controller, its gain rule, and the annealed exploration noise."""
 from llearn_torchrl.modules.controller import ControllerStep, LyapunovController
 from llearn_torchrl.modules.exploration import AnnealedGaussianNoise
+from llearn_torchrl.modules.gains import lyapunov_gains
 
-__all__ = ["LyapunovController", "ControllerStep", "AnnealedGaussianNoise"]
+__all__ = ["AnnealedGaussianNoise", "ControllerStep", "LyapunovController", "lyapunov_gains"]

@@ -13,9 +13,29 @@ and the control law is eq. (19),
     u = \hat D(q) \ddot q_r + \hat C(q, \dot q) \dot q_r + \hat G(q) + \hat d + H s ,
 
 where :math:`\hat d` compensates the model error with the leaky integral law of eqs. (17) and (20),
-:math:`\dot{\hat d} = -\alpha(t) \hat d + A^{-1} s`, :math:`\alpha(t)` decreasing. Along the closed loop the
-Lyapunov function of eq. (18), :math:`V = \tfrac12 s^\top \hat D s + \tfrac12 z^\top A z`, then satisfies
-:math:`\dot V = -s^\top H s - \alpha z^\top A z \le 0`.
+:math:`\dot{\hat d} = -\alpha(t) \hat d + A^{-1} s`, :math:`\alpha(t)` decreasing.
+
+What the Lyapunov function of eq. (18) certifies, and under which conditions. Write the plant as the model plus a
+residual, :math:`\hat D \ddot q + \hat C \dot q + \hat G + d = u` (eq. 6), take :math:`d` constant, and let
+:math:`z = \hat d - d`. With :math:`\dot{\hat D} - 2 \hat C` skew-symmetric (true of the DeLaN's Christoffel
+:math:`\hat C`) and no actuator saturation, :math:`V = \tfrac12 s^\top \hat D s + \tfrac12 z^\top A z` has, in
+continuous time,
+
+.. math::
+
+    \dot V = -s^\top H s - \alpha z^\top A z - \alpha z^\top A d
+           \le -\lambda_{min}(H) \lVert s \rVert^2 - \tfrac{\alpha}{2} z^\top A z + \tfrac{\alpha}{2} d^\top A d .
+
+The leakage acts on :math:`\hat d` (the implementable law: :math:`d` is unknown), so :math:`\dot V` is not
+sign-definite. What holds is ultimate boundedness: :math:`V` decreases whenever
+:math:`\lambda_{min}(H) \lVert s \rVert^2 + \tfrac{\alpha}{2} z^\top A z > \tfrac{\alpha}{2} d^\top A d`,
+so :math:`(s, z)` enters and stays in a set that shrinks with :math:`\alpha`, and only with :math:`\alpha = 0` does
+:math:`\dot V = -s^\top H s \le 0` (the paper's statement) hold. It is a statement about the model plus a constant
+residual, in continuous time: a state-dependent residual, sampling at ``control_dt`` and saturation are outside it.
+:func:`~llearn_torchrl.stability.stability_report` measures :math:`V` along the real closed loop instead.
+
+:math:`\alpha(t)` runs in *episode* time (``time`` restarts at every reset), so the leakage decays over the early
+part of every episode and restarts with it; the paper describes it decaying over the early phase of operation.
 """
 from __future__ import annotations
 
@@ -60,13 +80,15 @@ class LyapunovController(TensorDictModuleBase):
     environments alike.
 
     Args:
-        model: any :class:`~llearn_torchrl.envs.LagrangianSystem` — the learned :class:`~llearn_torchrl.models.DeLaN`,
-            or the true plant for the oracle.
+        model: any :class:`~llearn_torchrl.systems.LagrangianSystem` — the learned
+            :class:`~llearn_torchrl.models.DeLaN`, or the true plant for the oracle — or any module with
+            ``n_dof`` and ``tracking_force(q, qdot, qdot_r, qddot_r)`` (the ablations' black-box and model-free models).
         Lambda: :math:`\Lambda \succ 0` of eq. (16) (scalar, diagonal or matrix).
         H: :math:`H \succ 0` of eq. (19).
         A: :math:`A \succ 0` of eq. (17); ``None`` switches the integral compensation off.
         alpha: ``(alpha_0, alpha_end, tau)``: the leakage :math:`\alpha(t) = \alpha_{end} + (\alpha_0 - \alpha_{end})
-            e^{-t/\tau}` of eq. (20), positive and monotonically decreasing in the episode time ``t``.
+            e^{-t/\tau}` of eq. (20), positive and monotonically decreasing in the episode time ``t`` (reset with
+            every episode).
         control_dt: the control period, used to integrate :math:`\hat d`.
         action_low, action_high: actuator limits; the output is clipped to them.
 
@@ -99,6 +121,7 @@ class LyapunovController(TensorDictModuleBase):
         self.register_buffer("H", _gain_matrix(H, n, "H"))
         self.use_integral = A is not None
         self.register_buffer("A_inv", torch.linalg.inv(_gain_matrix(A, n, "A")) if A is not None else torch.zeros(n, n))
+        self.register_buffer("A", _gain_matrix(A, n, "A") if A is not None else torch.zeros(n, n))
         alpha0, alpha_end, tau = (float(a) for a in alpha)
         if not (alpha0 >= alpha_end > 0 and tau > 0):
             raise ValueError(f"alpha: expected alpha_0 >= alpha_end > 0 and tau > 0, got {alpha}.")
@@ -107,6 +130,31 @@ class LyapunovController(TensorDictModuleBase):
         self.register_buffer("action_high", torch.as_tensor(action_high, dtype=torch.float32).expand(n).clone())
         self.in_keys = [*_STATE_KEYS, *(["time", "d_hat", "is_init"] if self.use_integral else [])]
         self.out_keys = ["action", ("next", "d_hat")] if self.use_integral else ["action"]
+
+    # ----------------------------------------------------------- gains
+    def set_gains(self, Lambda=None, H=None, A=None) -> None:
+        """Replace some of the gains in place (each checked as at construction); the others are kept.
+
+        ``A`` can be changed only when the integral term is on (whether it is on fixes the tensordict keys).
+        """
+        n = self.n_dof
+        if Lambda is not None:
+            self.Lambda.copy_(_gain_matrix(Lambda, n, "Lambda"))
+        if H is not None:
+            self.H.copy_(_gain_matrix(H, n, "H"))
+        if A is not None:
+            if not self.use_integral:
+                raise ValueError("set_gains: this controller has no integral term (A=None at construction); cannot set A.")
+            self.A.copy_(_gain_matrix(A, n, "A"))
+            self.A_inv.copy_(torch.linalg.inv(self.A))
+
+    def gains(self) -> dict:
+        """The constructor's arguments as plain lists: ``LyapunovController(model, **controller.gains())`` copies it."""
+        return {
+            "Lambda": self.Lambda.tolist(), "H": self.H.tolist(), "A": self.A.tolist() if self.use_integral else None,
+            "alpha": list(self.alpha), "control_dt": self.control_dt,
+            "action_low": self.action_low.tolist(), "action_high": self.action_high.tolist(),
+        }
 
     # ----------------------------------------------------------- the law
     def control(self, q, qdot, q_ref, qdot_ref, qddot_ref, d_hat=None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -126,8 +174,7 @@ class LyapunovController(TensorDictModuleBase):
         qdot_r = qdot_ref + (q_ref - q) @ lam.T
         s = qdot_r - qdot
         qddot_r = qddot_ref + (qdot_ref - qdot) @ lam.T
-        D, C, G = self.model.terms(q, qdot)
-        u = (D @ qddot_r.unsqueeze(-1) + C @ qdot_r.unsqueeze(-1)).squeeze(-1) + G + s @ self.H.to(q.dtype).T
+        u = self.model.tracking_force(q, qdot, qdot_r, qddot_r) + s @ self.H.to(q.dtype).T
         if d_hat is not None:
             u = u + d_hat
         return torch.clamp(u, self.action_low.to(u.dtype), self.action_high.to(u.dtype)), s

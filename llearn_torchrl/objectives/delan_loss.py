@@ -25,7 +25,8 @@ class DeLaNLoss(LossModule):
     (the ``qddot`` key), a labelled ablation only.
 
     Args:
-        model: the :class:`~llearn_torchrl.models.DeLaN` to train.
+        model: the :class:`~llearn_torchrl.models.DeLaN` to train (or any model with ``inverse_dynamics(q, qdot,
+            qddot, method=...)``, such as the ablation's :class:`~llearn_torchrl.models.InverseDynamicsMLP`).
         control_dt: seconds between ``qdot_k`` and ``qdot_{k+1}`` (the control period).
         method: ``"structured"`` (forward-mode Jacobians, Christoffel symbols) or ``"hessian"`` (``torch.func``
             Hessians of :math:`\hat L`, eq. 11 literally). Both give the same value.
@@ -46,7 +47,7 @@ class DeLaNLoss(LossModule):
         >>> out = loss(data)
         >>> out["loss_delan"].backward()
         >>> sorted(out.keys())
-        ['force_rmse', 'loss_delan']
+        ['force_relative_error', 'force_rmse', 'loss_delan']
     """
 
     @dataclass
@@ -70,7 +71,7 @@ class DeLaNLoss(LossModule):
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
     default_value_estimator = None
-    out_keys = ["loss_delan", "force_rmse"]
+    out_keys = ["loss_delan", "force_rmse", "force_relative_error"]
 
     def __init__(
         self,
@@ -142,7 +143,8 @@ class DeLaNLoss(LossModule):
         """The eq. (12) loss and its detached diagnostics."""
         q, qdot, qddot, u = self.samples(tensordict)
         u_hat = self.model.inverse_dynamics(q, qdot, qddot, method=self.method)
-        err = (u_hat - u) / self.force_scale.to(u.dtype)
+        scale = self.force_scale.to(u.dtype)
+        err = (u_hat - u) / scale
         sq = err.pow(2).sum(-1)
         per_sample = sq.clamp_min(1e-12).sqrt() if self.loss_function == "l2" else sq
         if self.reduction == "mean":
@@ -151,7 +153,10 @@ class DeLaNLoss(LossModule):
             loss = per_sample.sum()
         else:
             loss = per_sample
-        return loss, {"force_rmse": sq.mean().detach().sqrt()}
+        force_err = (u_hat - u).detach()
+        # relative to the force's own RMS: a 10 N m error is small on a 300 N m joint, large on a 1 N m one
+        relative = force_err.pow(2).sum(-1).mean().sqrt() / u.detach().pow(2).sum(-1).mean().sqrt().clamp_min(1e-12)
+        return loss, {"force_rmse": force_err.pow(2).sum(-1).mean().sqrt(), "force_relative_error": relative}
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -13,9 +13,10 @@ from torchrl.data import ReplayBuffer
 from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
-from llearn_torchrl.evaluation import evaluate_tracking
+from llearn_torchrl.evaluation import SuiteResult, evaluate_suite
 from llearn_torchrl.modules.controller import LyapunovController
 from llearn_torchrl.objectives.delan_loss import DeLaNLoss
+from llearn_torchrl.trainers.identification import estimate_scales
 
 
 class Timer:
@@ -41,35 +42,58 @@ class Timer:
             self.totals[name] = self.totals.get(name, 0.0) + time.perf_counter() - start
 
 
+SELECT_BY = ("rmse", "itae", "last")
+
+
 class LLearningTrainer:
     """Collect with the noisy controller, fit DeLaN on the replay buffer, rebuild and test the controller (Alg. 1).
 
-    Each iteration ``k``: the collector yields ``frames_per_batch`` control steps gathered by the controller
-    ``c_{k-1}`` plus the annealed noise (lines 3-6); diverged transitions are dropped and counted, the rest go to the
-    replay buffer (line 7); ``updates_per_iteration`` gradient steps on :class:`DeLaNLoss` follow (lines 8-11); the
-    controller, which reads the model directly, is ``c_k`` (lines 12-13) and is tested on the deterministic tracking
-    task (line 14). The best model so far is kept; training stops early once the tracking RMSE is below ``e_min``
-    (line 15).
+    Optionally first an identification phase (``identification``): open-loop excitation transitions (counted,
+    stored) from which the DeLaN's energy unit and the loss's force scale are set (``calibrate``), followed by one
+    round of updates. Then each iteration ``k``: the collector yields ``frames_per_batch`` control steps gathered by
+    the controller ``c_{k-1}`` plus the annealed noise (lines 3-6); diverged transitions, and those of episodes ended
+    at the env's tracking-error bound, are dropped and counted, the rest go to the replay buffer (line 7);
+    ``updates_per_iteration`` gradient steps on :class:`DeLaNLoss` follow (lines 8-11); ``gain_rule`` re-derives the
+    gains from the updated model; the controller, which reads the model directly, is
+    ``c_k`` (lines 12-13) and is tested on the validation references (line 14: the ``E_k`` test). The best
+    (model, gains) so far by ``select_by`` is kept; training stops early once the validation RMSE is below
+    ``e_min`` (line 15).
+
+    The validation rollouts are plant steps: they count in ``samples`` and, with ``store_validation``, their
+    transitions go into the replay buffer like any others. Whatever is passed as ``validation_env`` is used for
+    model selection, so it must not be the reference you score on.
 
     Args:
-        collector: a TorchRL collector running ``controller`` followed by the exploration noise.
+        collector: a TorchRL collector running ``controller`` followed by the exploration noise (``None`` when a
+            resumed run has nothing left to collect).
         loss_module: the :class:`DeLaNLoss` of ``controller.model``.
         optimizer: optimiser over the model's parameters.
         replay_buffer: a TensorDict replay buffer with its sampling ``batch_size`` set.
         controller: the :class:`LyapunovController` whose model is being learned.
-        eval_env: a batch-1 environment, wrapped for the controller's state, for the tracking test.
+        validation_env: the references of the ``E_k`` test: a tracking env whose systems follow a
+            :class:`~llearn_torchrl.envs.TrajectoryStack` (or one reference), scored with
+            :func:`~llearn_torchrl.evaluation.evaluate_suite`.
         updates_per_iteration: gradient steps after each collection.
-        e_min: early-stop threshold on the tracking RMSE (``E_min`` of Algorithm 1); ``0`` never stops early.
+        e_min: early-stop threshold on the validation RMSE (``E_min`` of Algorithm 1); ``0`` never stops early.
         grad_clip: max gradient norm, or ``None``.
         logger: a TorchRL logger (``log_scalar(name, value, step)``) or ``None``.
         progress: show a progress bar.
         on_iteration: called as ``on_iteration(trainer, record)`` after each iteration (checkpointing, custom logs).
         noise: the exploration module inside the collector's policy; its schedule is saved by :meth:`state_dict`.
         lr_scheduler: stepped after every gradient step (e.g. :func:`~llearn_torchrl.trainers.make_lr_scheduler`).
+        select_by: ``"rmse"`` or ``"itae"`` (mean over the validation references; lower is better) or ``"last"``
+            (keep the final model).
+        store_validation: put the validation transitions into the replay buffer.
+        gain_rule: ``gain_rule(model) -> {"Lambda", "H", "A"}`` (e.g. :func:`~llearn_torchrl.modules.lyapunov_gains`
+            with the control period and the configurations to size them at bound), applied to the controller after
+            every update round.
+        identification: a zero-argument callable returning the identification transitions (e.g. a partial of
+            :func:`~llearn_torchrl.trainers.excite`), run once before iteration 1.
+        calibrate: set ``model.energy_scale`` and the loss's ``force_scale`` from the identification data
+            (:func:`~llearn_torchrl.trainers.estimate_scales`).
 
     A run interrupted between iterations continues from :meth:`state_dict`: build the same components with a
-    collector for the remaining frames (``total - trainer.frames``), call :meth:`load_state_dict`, then
-    :meth:`train`.
+    collector for the remaining frames, call :meth:`load_state_dict`, then :meth:`train`.
 
     Examples:
         >>> from llearn_torchrl import (DeLaNLoss, RigidBodyTrackingEnv, SineTrajectory, TwoLinkArm, make_collector,
@@ -83,11 +107,11 @@ class LLearningTrainer:
         >>> trainer = LLearningTrainer(
         ...     collector=make_collector(env, controller, noise, frames_per_batch=48, total_frames=96),
         ...     loss_module=DeLaNLoss(model, control_dt=1 / 48), optimizer=make_optimizer(model, lr=1e-3),
-        ...     replay_buffer=make_replay_buffer(96, 32), controller=controller, eval_env=make_env(),
+        ...     replay_buffer=make_replay_buffer(200, 32), controller=controller, validation_env=make_env(),
         ...     updates_per_iteration=2, progress=False)
         >>> summary = trainer.train()
-        >>> summary["samples"], summary["iterations"]
-        (96, 2)
+        >>> summary["collected"], summary["validation_steps"], summary["samples"], summary["iterations"]
+        (96, 48, 144, 2)
     """
 
     def __init__(
@@ -98,7 +122,7 @@ class LLearningTrainer:
         optimizer: torch.optim.Optimizer,
         replay_buffer: ReplayBuffer,
         controller: LyapunovController,
-        eval_env: EnvBase,
+        validation_env: EnvBase,
         updates_per_iteration: int,
         e_min: float = 0.0,
         grad_clip: float | None = None,
@@ -107,49 +131,85 @@ class LLearningTrainer:
         on_iteration: Callable[[LLearningTrainer, dict], None] | None = None,
         noise: torch.nn.Module | None = None,
         lr_scheduler: torch.optim.lr_scheduler.LRScheduler | None = None,
+        select_by: str = "rmse",
+        store_validation: bool = True,
+        gain_rule: Callable[[torch.nn.Module], dict] | None = None,
+        identification: Callable[[], TensorDictBase] | None = None,
+        calibrate: bool = False,
     ) -> None:
         if updates_per_iteration < 0:
             raise ValueError(f"updates_per_iteration: expected >= 0, got {updates_per_iteration}.")
+        if select_by not in SELECT_BY:
+            raise ValueError(f"select_by: expected one of {SELECT_BY}, got {select_by!r}.")
+        if calibrate and identification is None:
+            raise ValueError("calibrate=True needs the identification data: pass identification=...")
         self.collector, self.loss_module, self.optimizer = collector, loss_module, optimizer
-        self.replay_buffer, self.controller, self.eval_env = replay_buffer, controller, eval_env
+        self.replay_buffer, self.controller, self.validation_env = replay_buffer, controller, validation_env
         self.updates_per_iteration, self.e_min, self.grad_clip = int(updates_per_iteration), float(e_min), grad_clip
         self.logger, self.progress, self.on_iteration, self.noise = logger, progress, on_iteration, noise
-        self.lr_scheduler = lr_scheduler
+        self.lr_scheduler, self.select_by, self.store_validation = lr_scheduler, select_by, bool(store_validation)
+        self.gain_rule, self.identification, self.calibrate = gain_rule, identification, bool(calibrate)
         self.timer = Timer()
         self.iteration = 0
-        self.frames = 0
+        self.collected = 0
+        self.validation_steps = 0
+        self.identification_steps = 0
         self.updates = 0
         self.diverged_transitions = 0
-        self.best: dict = {"rmse": math.inf, "itae": math.inf, "iteration": 0, "frames": 0}
+        self.scales: dict | None = None
+        self.best: dict = {"rmse": math.inf, "itae": math.inf, "iteration": 0, "samples": 0}
         self.best_state: dict | None = None
         self.history: list[dict] = []
         self._loss_keys = list(dict.fromkeys(loss_module.in_keys))
 
+    @property
+    def samples(self) -> int:
+        """Plant steps so far: identification + collection + validation rollouts."""
+        return self.identification_steps + self.collected + self.validation_steps
+
+    @property
+    def frames(self) -> int:
+        """Collected frames (the collector's count; resumed collectors get ``total - frames``)."""
+        return self.collected
+
     def state_dict(self) -> dict:
-        """Everything needed to continue training: model, optimiser, noise schedule, buffer, counters, RNG."""
+        """Everything needed to continue training: model, gains, optimiser, noise schedule, buffer, counters, RNG."""
         return {
-            "model": self.controller.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+            "model": self.controller.model.state_dict(), "gains": self.controller.gains(),
+            "energy_scale": getattr(self.controller.model, "energy_scale", None),
+            "loss": self.loss_module.state_dict(), "optimizer": self.optimizer.state_dict(),
             "noise": None if self.noise is None else self.noise.state_dict(),
             "lr_scheduler": None if self.lr_scheduler is None else self.lr_scheduler.state_dict(),
-            "replay_buffer": self.replay_buffer.state_dict(), "iteration": self.iteration, "frames": self.frames,
-            "updates": self.updates, "diverged_transitions": self.diverged_transitions, "best": self.best,
-            "best_state": self.best_state,
-            "history": self.history, "timer": dict(self.timer.totals), "torch_rng": torch.get_rng_state(),
+            "replay_buffer": self.replay_buffer.state_dict(), "iteration": self.iteration, "collected": self.collected,
+            "validation_steps": self.validation_steps, "identification_steps": self.identification_steps,
+            "updates": self.updates, "diverged_transitions": self.diverged_transitions, "scales": self.scales,
+            "best": self.best, "best_state": self.best_state, "history": self.history, "timer": dict(self.timer.totals),
+            "torch_rng": torch.get_rng_state(),
         }
 
     def load_state_dict(self, state: dict) -> None:
-        self.controller.model.load_state_dict(state["model"])
+        model = self.controller.model
+        if state["energy_scale"] is not None:
+            model.energy_scale = state["energy_scale"]
+        model.load_state_dict(state["model"])
+        self._set_gains(state["gains"])
+        self.loss_module.load_state_dict(state["loss"])
         self.optimizer.load_state_dict(state["optimizer"])
         if self.noise is not None and state["noise"] is not None:
             self.noise.load_state_dict(state["noise"])
         if self.lr_scheduler is not None and state["lr_scheduler"] is not None:
             self.lr_scheduler.load_state_dict(state["lr_scheduler"])
         self.replay_buffer.load_state_dict(state["replay_buffer"])
-        self.iteration, self.frames, self.updates = state["iteration"], state["frames"], state["updates"]
-        self.diverged_transitions, self.best = state["diverged_transitions"], state["best"]
+        self.iteration, self.collected, self.updates = state["iteration"], state["collected"], state["updates"]
+        self.validation_steps, self.identification_steps = state["validation_steps"], state["identification_steps"]
+        self.diverged_transitions, self.scales, self.best = state["diverged_transitions"], state["scales"], state["best"]
         self.best_state, self.history = state["best_state"], state["history"]
         self.timer.totals = dict(state["timer"])
         torch.set_rng_state(state["torch_rng"])
+
+    def _set_gains(self, gains: dict) -> None:
+        self.controller.set_gains(Lambda=gains["Lambda"], H=gains["H"],
+                                  A=gains.get("A") if self.controller.use_integral else None)
 
     def _store(self, data: TensorDictBase) -> int:
         data = data.reshape(-1)
@@ -160,7 +220,7 @@ class LLearningTrainer:
         return int(diverged.sum())
 
     def _update(self) -> dict[str, float]:
-        losses, rmses = [], []
+        losses, rmses, relative = [], [], []
         for _ in range(self.updates_per_iteration):
             batch = self.replay_buffer.sample()
             out = self.loss_module(batch)
@@ -180,15 +240,47 @@ class LLearningTrainer:
                 self.lr_scheduler.step()
             losses.append(loss.detach())
             rmses.append(out["force_rmse"])
+            relative.append(out["force_relative_error"])
+        if self.gain_rule is not None:
+            self._set_gains(self.gain_rule(self.controller.model))
         if not losses:
             return {}
-        return {"loss": float(torch.stack(losses).mean()), "force_rmse": float(torch.stack(rmses)[-10:].mean())}
+        return {"loss": float(torch.stack(losses).mean()), "force_rmse": float(torch.stack(rmses)[-10:].mean()),
+                "force_relative_error": float(torch.stack(relative)[-10:].mean())}
+
+    def _identify(self) -> None:
+        """The identification phase: excite, store, calibrate the scales, one round of updates (and gains)."""
+        with self.timer("collect"):
+            data = self.identification()
+        self.identification_steps += data.numel()
+        self.diverged_transitions += self._store(data)
+        if self.calibrate:
+            q, qdot, qddot, u = self.loss_module.samples(data[~data["next", "terminated"].reshape(-1)])
+            angular = getattr(self.controller.model, "angular", None)
+            self.scales = estimate_scales(q, qdot, qddot, u, angular)
+            self.controller.model.energy_scale = self.scales["inertia_scale"]
+            self.loss_module.force_scale.copy_(torch.as_tensor(self.scales["force_scale"]))
+        with self.timer("train"):
+            self._update()
+            if self.collector is not None:
+                self.collector.update_policy_weights_()
+
+    def _validate(self) -> SuiteResult:
+        result = evaluate_suite(self.validation_env, self.controller)
+        self.validation_steps += result.plant_steps
+        if self.store_validation:
+            self._store(result.transitions())
+        return result
 
     def train(self) -> dict:
         """Run Algorithm 1 until the collector's budget is spent or ``E_min`` is reached; returns the summary."""
+        if self.identification is not None and self.identification_steps == 0 and self.iteration == 0:
+            self._identify()
+        if self.collector is None:
+            return self.summary()
         total = getattr(self.collector, "total_frames", None)
-        total = None if total is None or total < 0 else total + self.frames
-        bar = tqdm(total=total, initial=self.frames, disable=not self.progress, desc="L-Learning", unit="frames")
+        total = None if total is None or total < 0 else total + self.collected
+        bar = tqdm(total=total, initial=self.collected, disable=not self.progress, desc="L-Learning", unit="frames")
         iterator = iter(self.collector)
         while True:
             with self.timer("collect"):
@@ -196,21 +288,24 @@ class LLearningTrainer:
             if data is None:
                 break
             self.iteration += 1
-            self.frames += data.numel()
+            self.collected += data.numel()
             if self.noise is not None:  # worker processes share this counter: make it exact at each batch boundary
-                self.noise.frames.fill_(self.frames)
+                self.noise.frames.fill_(self.collected)
             diverged = self._store(data)
             self.diverged_transitions += diverged
             with self.timer("train"):
                 train_log = self._update()
                 self.collector.update_policy_weights_()
             with self.timer("eval"):
-                metrics, _ = evaluate_tracking(self.eval_env, self.controller)
-            record = {"iteration": self.iteration, "frames": self.frames, "diverged": diverged, **train_log, **metrics}
+                result = self._validate()
+            metrics = {"rmse": result.mean("rmse"), "itae": result.mean("itae")}
+            record = {"iteration": self.iteration, "samples": self.samples, "collected": self.collected,
+                      "diverged": diverged, **train_log, **metrics}
             self.history.append(record)
-            if metrics["rmse"] < self.best["rmse"]:
-                self.best = {**metrics, "iteration": self.iteration, "frames": self.frames}
-                self.best_state = copy.deepcopy(self.controller.model.state_dict())
+            if self.select_by == "last" or metrics[self.select_by] < self.best[self.select_by]:
+                self.best = {**metrics, "iteration": self.iteration, "samples": self.samples}
+                self.best_state = {"model": copy.deepcopy(self.controller.model.state_dict()),
+                                   "gains": self.controller.gains()}
             self._log(record)
             bar.update(data.numel())
             bar.set_postfix(rmse=f"{metrics['rmse']:.4g}", best=f"{self.best['rmse']:.4g}",
@@ -224,23 +319,26 @@ class LLearningTrainer:
         return self.summary()
 
     def summary(self) -> dict:
-        """Load the best model into the controller and return the figures of the run so far."""
+        """Load the best model (and its gains) into the controller and return the figures of the run so far."""
         if self.best_state is not None:
-            self.controller.model.load_state_dict(self.best_state)
+            self.controller.model.load_state_dict(self.best_state["model"])
+            self._set_gains(self.best_state["gains"])
         times = self.timer.totals
         return {
-            **self.best, "samples": self.frames, "diverged_transitions": self.diverged_transitions,
+            **self.best, "samples": self.samples, "collected": self.collected, "validation_steps": self.validation_steps,
+            "identification_steps": self.identification_steps, "diverged_transitions": self.diverged_transitions,
             "transitions_stored": len(self.replay_buffer), "iterations": self.iteration, "updates": self.updates,
+            "selected_iteration": self.best["iteration"],
             "train_time_s": times.get("collect", 0.0) + times.get("train", 0.0),
             "time_collect_s": times.get("collect", 0.0), "time_update_s": times.get("train", 0.0),
-            "time_eval_s": times.get("eval", 0.0),
+            "time_eval_s": times.get("eval", 0.0), **({"scales": self.scales} if self.scales else {}),
         }
 
     def _log(self, record: dict) -> None:
         if self.logger is None:
             return
-        step = record["frames"]
-        for name in ("loss", "force_rmse"):
+        step = record["samples"]
+        for name in ("loss", "force_rmse", "force_relative_error"):
             if name in record:
                 self.logger.log_scalar(f"train/{name}", record[name], step=step)
         for name in ("rmse", "itae"):

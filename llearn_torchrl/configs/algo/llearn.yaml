@@ -7,7 +7,8 @@ model:                   # DeLaN, eq. (9)
   diagonal_shift: 1.0    # added to R's raw diagonal before the softplus: D starts at a sensible scale
   diagonal_min: 0.1      # lower bound of R's diagonal: keeps D away from the R -> 0 saddle of R R^T
 loss:                    # DeLaNLoss, eq. (12)
-  method: structured     # structured | hessian (same value; hessian is eq. 11 literally via torch.func)
+  method: structured     # structured (forward-mode torch.func Jacobians, Christoffel symbols) | hessian (eq. 11
+                         # literally: torch.func Hessians of L); the tests prove both give the same value
   acceleration: finite_difference  # finite_difference | simulator (labelled ablation)
   loss_function: l2      # l2 (eq. 12) | mse
 optim:
@@ -18,5 +19,14 @@ optim:
   grad_clip: null
 buffer_size: 1000000     # replay buffer capacity (transitions)
 batch_size: 512
-updates_per_iteration: 200
-e_min: 0.0               # E_min of Algorithm 1: stop once the tracking RMSE is below it (0 = never)
+updates_per_iteration: 1000
+e_min: 0.0               # E_min of Algorithm 1: stop once the validation RMSE is below it (0 = never)
+select_by: rmse          # the model kept: best validation rmse | itae (mean over the validation references) | last
+gains:                   # protocol=split, controller.Lambda/H null: the gain rule (llearn_torchrl/modules/gains.py),
+  lambda_rate: 0.5       # re-derived from the learned model after every update round. Lambda = lambda_rate / dt
+  sliding_rate: 0.5      # H = h mean(D-hat), h such that the fastest sliding mode's rate is sliding_rate / dt
+  integral_damping: 1.0  # A^-1 = c H mean(D-hat)^-1 H / 4 (c = 1: critically damped); null = no integral term
+noise_fraction: 0.15     # I_0 = this share of each actuator limit (noise.sigma_init null)
+identification_fraction: 0.04  # share of the budget spent on open-loop excitation before iteration 1, which sets
+                               # the energy and force scales (env.inertia_scale / force_scale null)
+ablations: [oracle, modelfree, untrained, mlp]  # scored on the test references with L-Learning's final gains

@@ -1,0 +1,104 @@
+r"""The identification phase: open-loop excitation before any model exists, and the scales read off it.
+
+Before iteration 1 the controller has no model and no gains, and DeLaN needs its energy unit (an arm's inertia is
+~1 kg m^2, a Crazyflie's ~1e-5). :func:`excite` drives the plant with Gaussian forces alone (no feedback; episodes
+end at the environment's tracking-error bound and restart), and :func:`estimate_scales` reads the typical inertia
+and force off those transitions by least squares. Those plant steps count as samples and stay in the replay buffer.
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+
+from llearn_torchrl.envs.tracking import TrackingEnvBase
+
+
+@torch.no_grad()
+def excite(env: TrackingEnvBase, steps: int, sigma, *, generator: torch.Generator | None = None,
+           episode_steps: int = 12) -> TensorDict:
+    """``steps`` plant steps of zero-mean Gaussian forces of std ``sigma`` (per coordinate), clipped to the limits.
+
+    Each system restarts every ``episode_steps`` steps (at rest at a new start of its reference, so a family spreads
+    the starts over its workspace): short bursts keep the plant near where it started, where a constant-inertia
+    fit (:func:`estimate_scales`) describes it, and away from tumbling.
+
+    Returns the transitions as a flat TensorDict with the keys of a collector's batch (``q``, ``qdot``, ``action``
+    and ``("next", ...)``: ``q``, ``qdot``, ``u_applied``, ``terminated``, ...). ``steps`` must be a multiple of the
+    env's number of systems.
+
+    Examples:
+        >>> from llearn_torchrl.envs import Arm2DOFEnv
+        >>> data = excite(Arm2DOFEnv("sine", batch_size=4), 96, sigma=4.5)
+        >>> data.shape, bool(data["action"].abs().max() <= 30)
+        (torch.Size([96]), True)
+    """
+    base = getattr(env, "base_env", env)
+    systems = max(base.batch_size.numel(), 1)
+    if steps <= 0 or steps % systems:
+        raise ValueError(f"excite: steps ({steps}) must be a positive multiple of the env's {systems} systems.")
+    sigma = torch.as_tensor(sigma, dtype=base.dtype).expand(base.n_dof)
+    if episode_steps < 1:
+        raise ValueError(f"excite: episode_steps must be >= 1, got {episode_steps}.")
+    base.reset_systems()
+    rows, nexts = [], []
+    for k in range(steps // systems):
+        obs = base.measure()
+        u = sigma * torch.randn(obs["q"].shape, generator=generator, dtype=base.dtype)
+        u = torch.maximum(torch.minimum(u, base.action_high), base.action_low)
+        extra, terminated, truncated = base.advance(u)
+        rows.append({**obs, "action": u})
+        nexts.append({**base.measure(), **extra, "terminated": terminated, "truncated": truncated})
+        done = (terminated | truncated).reshape(base.batch_size)
+        if (k + 1) % episode_steps == 0:
+            done = torch.ones_like(done)
+        if done.any():
+            base.reset_systems(done)
+    stack = lambda items: {k: torch.stack([r[k] for r in items], -2) for k in items[0]}  # noqa: E731
+    data = TensorDict({**stack(rows), "next": stack(nexts)}, batch_size=(*base.batch_size, steps // systems))
+    return data.reshape(-1)
+
+
+@torch.no_grad()
+def estimate_scales(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor, u: torch.Tensor,
+                    angular: torch.Tensor | None = None) -> dict:
+    r"""Typical inertia, force, velocity and acceleration of a plant, from samples ``(q, qdot, qddot, u)``.
+
+    One least-squares fit of :math:`u \approx M \ddot q + b + K \dot q + P \phi(q)`, with
+    :math:`\phi = (\sin q_a, \cos q_a, q_l)` (a gravity-like term), gives a constant inertia :math:`M` (its
+    symmetric part is ``inertia_matrix``, its diagonal ``diagonal_inertia``) and the geometric mean of its positive
+    eigenvalues the inertia scale (the DeLaN's ``energy_scale``). A joint fit matters: a per-coordinate one would
+    leave the coupling :math:`M_{ij} \ddot q_j` out and bias every :math:`M_{ii}`. If no eigenvalue is positive it falls back to
+    :math:`\mathrm{rms}(u) / \mathrm{rms}(\ddot q)`. The other scales are per-coordinate RMS values (floored).
+
+    Examples:
+        >>> import torch
+        >>> qddot = torch.randn(500, 2)
+        >>> u = qddot @ torch.tensor([[2.0, 0.3], [0.3, 0.5]])  # a constant inertia with coupling
+        >>> scales = estimate_scales(torch.zeros(500, 2), torch.zeros(500, 2), qddot, u)
+        >>> [round(m, 3) for m in scales["diagonal_inertia"]]
+        [2.0, 0.5]
+    """
+    q, qdot, qddot, u = (x.reshape(-1, x.shape[-1]).to(torch.float64) for x in (q, qdot, qddot, u))
+    n = q.shape[-1]
+    angular = torch.ones(n, dtype=torch.bool) if angular is None else torch.as_tensor(angular, dtype=torch.bool)
+    X = torch.cat([qddot, torch.ones_like(q[:, :1]), qdot, torch.sin(q[:, angular]), torch.cos(q[:, angular]),
+                   q[:, ~angular]], -1)
+    coef = torch.linalg.lstsq(X, u).solution  # [features, n]
+    M = coef[:n].T
+    M = 0.5 * (M + M.T)
+    eig = torch.linalg.eigvalsh(M)
+    positive = eig[eig > 0]
+    rms = lambda x: x.pow(2).mean(0).sqrt()  # noqa: E731
+    if positive.numel() and torch.isfinite(positive).all():
+        inertia = float(positive.log().mean().exp())
+    else:
+        inertia = float(rms(u).mean() / rms(qddot).mean().clamp_min(1e-12))
+    floor = lambda x: x.clamp_min(1e-6 * float(x.max().clamp_min(1e-30)))  # noqa: E731
+    return {
+        "inertia_scale": inertia, "inertia_matrix": M.tolist(), "diagonal_inertia": torch.diagonal(M).tolist(),
+        "force_scale": floor(rms(u)).tolist(),
+        "velocity_scale": floor(rms(qdot)).tolist(), "acceleration_scale": floor(rms(qddot)).tolist(),
+    }
+
+
+__all__ = ["estimate_scales", "excite"]
