@@ -32,7 +32,14 @@ from llearn_torchrl.envs import (
     TwoLinkArm,
     random_spline,
 )
-from llearn_torchrl.evaluation import SuiteResult, evaluate_suite, evaluate_tracking, tracking_metrics, tracking_rollout
+from llearn_torchrl.evaluation import (
+    SuiteResult,
+    evaluate_controllers,
+    evaluate_suite,
+    evaluate_tracking,
+    tracking_metrics,
+    tracking_rollout,
+)
 from llearn_torchrl.models import DeLaN, InverseDynamicsMLP, ModelFree
 from llearn_torchrl.modules import AnnealedGaussianNoise, ControllerStep, LyapunovController, lyapunov_gains
 from llearn_torchrl.objectives import DeLaNLoss
@@ -59,7 +66,7 @@ __all__ = [
     "MultiSineTrajectory", "QuinticTrajectory", "RandomMultiSine", "RigidBodyTrackingEnv", "RobotDataset",
     "SineTrajectory", "SmoothStart", "SplineTrajectory", "StepTrajectory", "SuiteResult", "TrackingEnvBase",
     "Trajectory", "TrajectoryStack", "TwoLinkArm", "dataset_from_rollout", "estimate_derivatives", "estimate_scales",
-    "evaluate_suite", "evaluate_tracking", "excite", "load_controller", "load_dataset", "lyapunov_gains",
+    "evaluate_controllers", "evaluate_suite", "evaluate_tracking", "excite", "load_controller", "load_dataset", "lyapunov_gains",
     "make_collector", "make_controller", "make_lr_scheduler", "make_model", "make_noise", "make_optimizer",
     "make_replay_buffer", "random_spline", "save_dataset", "split_episodes", "stability_report", "tracking_metrics",
     "tracking_rollout",

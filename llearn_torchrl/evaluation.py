@@ -96,25 +96,64 @@ def _names(base: TrackingEnvBase, names: Sequence[str] | None) -> list[str]:
     return [getattr(base, "trajectory_name", "reference")]
 
 
-def _lyapunov_rollout(base: TrackingEnvBase, controller) -> TensorDictBase:
-    """The controller's closed loop on plain tensors: no TensorDict per step, no policy-module dispatch."""
+def _lyapunov_rollout(base: TrackingEnvBase, controllers: Sequence) -> TensorDictBase:
+    """Controllers' closed loops on plain tensors: no TensorDict per step, no policy-module dispatch.
+
+    The env's systems are split into ``len(controllers)`` equal consecutive blocks, block ``p`` driven by
+    ``controllers[p]``: several controllers share one batched env (and its one step per control period).
+    """
     base.reset_systems()
     obs = base.measure()
-    d_hat = torch.zeros_like(obs["q"]) if controller.use_integral else None
+    systems = obs["q"].reshape(-1, base.n_dof).shape[0]
+    if systems % len(controllers):
+        raise ValueError(f"{len(controllers)} controllers cannot share {systems} systems equally.")
+    size = systems // len(controllers)
+    blocks = [slice(i * size, (i + 1) * size) for i in range(len(controllers))]
+    flat = lambda x: x.reshape(systems, x.shape[-1])  # noqa: E731
+    d_hats = [torch.zeros(size, base.n_dof, dtype=base.dtype) if c.use_integral else None for c in controllers]
     rows, nexts = [], []
     for _ in range(base.horizon):
-        u, s = controller.control(obs["q"], obs["qdot"], obs["q_ref"], obs["qdot_ref"], obs["qddot_ref"], d_hat=d_hat)
-        row = {**obs, "action": u}
-        if d_hat is not None:
-            row["d_hat"] = d_hat
-            d_hat = controller.integral_update(d_hat, s, obs["time"])
+        x = {k: flat(v) for k, v in obs.items()}
+        forces, row_d_hat = [], []
+        for i, (ctrl, block) in enumerate(zip(controllers, blocks)):
+            u, sliding = ctrl.control(x["q"][block], x["qdot"][block], x["q_ref"][block], x["qdot_ref"][block],
+                                      x["qddot_ref"][block], d_hat=d_hats[i])
+            forces.append(u)
+            if d_hats[i] is None:
+                row_d_hat.append(torch.zeros_like(u))
+            else:
+                row_d_hat.append(d_hats[i])
+                d_hats[i] = ctrl.integral_update(d_hats[i], sliding, x["time"][block])
+        u = torch.cat(forces).reshape(obs["q"].shape)
+        row = {**obs, "action": u, "d_hat": torch.cat(row_d_hat).reshape(obs["q"].shape)}
         extra, terminated, truncated = base.advance(u)
         obs = base.measure()
         rows.append(row)
         nexts.append({**obs, **extra, "terminated": terminated, "truncated": truncated})
     stack = lambda items: {k: torch.stack([r[k] for r in items], -2) for k in items[0]}  # noqa: E731
-    data = TensorDict({**stack(rows), "next": stack(nexts)}, batch_size=(*base.batch_size, base.horizon))
-    return data
+    return TensorDict({**stack(rows), "next": stack(nexts)}, batch_size=(*base.batch_size, base.horizon))
+
+
+def _score(rollout: TensorDictBase, horizons: torch.Tensor, labels: list[str], dt: float) -> SuiteResult:
+    """Per-reference metrics of an ``[R, T]`` rollout, each reference over its own horizon."""
+    steps = torch.arange(rollout.shape[-1])
+    within = steps < horizons.unsqueeze(-1)
+    failed = (rollout["next", "terminated"].squeeze(-1) & within).to(torch.long)
+    # steps up to and including the first failure happened on the plant; after it the system is out of the test
+    before_failure = (failed.cumsum(-1) - failed) == 0
+    valid = within & before_failure
+    e = (rollout["next", "q"] - rollout["next", "q_ref"]).norm(dim=-1)
+    t = rollout["next", "time"].squeeze(-1)
+    metrics = {}
+    for i, name in enumerate(labels):
+        h = int(horizons[i])
+        diverged = bool(failed[i].any()) or not bool(torch.isfinite(e[i, :h]).all())
+        if diverged:
+            scores = {"rmse": math.inf, "itae": math.inf}
+        else:
+            scores = {"rmse": float(e[i, :h].pow(2).mean().sqrt()), "itae": float((t[i, :h] * e[i, :h]).sum() * dt)}
+        metrics[name] = {**scores, "steps": int(valid[i].sum()), "diverged": diverged}
+    return SuiteResult(metrics=metrics, plant_steps=int(valid.sum()), rollout=rollout, valid=valid)
 
 
 @torch.no_grad()
@@ -144,33 +183,47 @@ def evaluate_suite(env: EnvBase, policy, *, names: Sequence[str] | None = None) 
     if not isinstance(base, TrackingEnvBase):
         raise TypeError(f"evaluate_suite: expected a TrackingEnvBase (or one wrapped), got {type(base).__name__}.")
     if isinstance(policy, LyapunovController):
-        rollout = _lyapunov_rollout(base, policy)
+        rollout = _lyapunov_rollout(base, [policy])
     else:
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             rollout = env.rollout(base.horizon, policy, break_when_any_done=False)
     if not base.batch_size:
         rollout = rollout.unsqueeze(0)
     rollout = rollout.reshape(-1, rollout.shape[-1])
-    horizons = base.horizons.reshape(-1)
     labels = _names(base, names)
     if len(labels) != rollout.shape[0]:
         raise ValueError(f"evaluate_suite: {len(labels)} names for {rollout.shape[0]} references.")
-    steps = torch.arange(rollout.shape[-1])
-    within = steps < horizons.unsqueeze(-1)
-    failed = (rollout["next", "terminated"].squeeze(-1) & within).to(torch.long)
-    # steps up to and including the first failure happened on the plant; after it the system is out of the test
-    before_failure = (failed.cumsum(-1) - failed) == 0
-    valid = within & before_failure
-    dt = base.control_dt
-    e = (rollout["next", "q"] - rollout["next", "q_ref"]).norm(dim=-1)
-    t = rollout["next", "time"].squeeze(-1)
-    metrics = {}
-    for i, name in enumerate(labels):
-        h = int(horizons[i])
-        diverged = bool(failed[i].any()) or not bool(torch.isfinite(e[i, :h]).all())
-        if diverged:
-            scores = {"rmse": math.inf, "itae": math.inf}
-        else:
-            scores = {"rmse": float(e[i, :h].pow(2).mean().sqrt()), "itae": float((t[i, :h] * e[i, :h]).sum() * dt)}
-        metrics[name] = {**scores, "steps": int(valid[i].sum()), "diverged": diverged}
-    return SuiteResult(metrics=metrics, plant_steps=int(valid.sum()), rollout=rollout, valid=valid)
+    return _score(rollout, base.horizons.reshape(-1), labels, base.control_dt)
+
+
+@torch.no_grad()
+def evaluate_controllers(env: TrackingEnvBase, controllers: dict, names: Sequence[str]) -> dict[str, SuiteResult]:
+    """Score several :class:`~llearn_torchrl.modules.LyapunovController` on the same references in one batched env.
+
+    ``env``'s systems are ``len(controllers)`` consecutive copies of the suite ``names`` (build it on
+    ``TrajectoryStack`` of the references repeated, controller-major): the controllers share its steps, so an
+    ablation table costs one rollout, not one per row. Returns label -> :class:`SuiteResult`, the same figures as
+    one :func:`evaluate_suite` per controller up to batched float rounding.
+
+    Examples:
+        >>> from llearn_torchrl.envs import Arm2DOFEnv, SineTrajectory, TrajectoryStack, TwoLinkArm
+        >>> from llearn_torchrl.models import ModelFree
+        >>> from llearn_torchrl.modules import LyapunovController
+        >>> ref = SineTrajectory(0.2, 1.0, 1.0, n_dof=2)
+        >>> env = Arm2DOFEnv(TrajectoryStack([ref, ref]), batch_size=2)  # 2 controllers x 1 reference
+        >>> make = lambda model: LyapunovController(model, 20.0, 5.0, action_low=-30, action_high=30)
+        >>> out = evaluate_controllers(env, {"oracle": make(TwoLinkArm()), "none": make(ModelFree(2))}, ["sine"])
+        >>> out["oracle"].metrics["sine"]["rmse"] < out["none"].metrics["sine"]["rmse"]
+        True
+    """
+    base = getattr(env, "base_env", env)
+    labels, ctrls = list(controllers), list(controllers.values())
+    rollout = _lyapunov_rollout(base, ctrls)
+    rollout = rollout.reshape(-1, rollout.shape[-1])
+    horizons = base.horizons.reshape(-1)
+    size = len(names)
+    if rollout.shape[0] != size * len(ctrls):
+        raise ValueError(f"evaluate_controllers: the env has {rollout.shape[0]} systems, expected {len(ctrls)} "
+                         f"controllers x {size} references.")
+    return {label: _score(rollout[i * size:(i + 1) * size], horizons[i * size:(i + 1) * size], list(names),
+                          base.control_dt) for i, label in enumerate(labels)}

@@ -28,6 +28,7 @@ from llearn_torchrl.data.dataset import RobotDataset, estimate_derivatives, load
 from llearn_torchrl.models.delan import DeLaN
 from llearn_torchrl.objectives.delan_loss import DeLaNLoss
 from llearn_torchrl.trainers.factories import make_lr_scheduler, make_model, make_optimizer
+from llearn_torchrl.trainers.identification import estimate_scales as identification_scales
 
 MODEL_FORMAT_VERSION = 1
 MODEL_KIND = "delan_fit"
@@ -83,36 +84,24 @@ def prepare_accelerations(dataset: RobotDataset, acceleration: str = "auto", *, 
 def estimate_scales(dataset: RobotDataset, angular: Sequence[bool] | None = None) -> dict:
     r"""The data's typical force per coordinate (``force_scale``) and typical inertia (``energy_scale``).
 
-    ``force_scale`` is the RMS of ``tau`` per coordinate: the unit of each coordinate's force error in the loss.
-    ``energy_scale`` (DeLaN's energy unit) is the geometric mean of the positive diagonal entries of the constant
-    mass matrix :math:`M` of the least-squares fit :math:`\tau \approx M \ddot q + B \dot q + P \phi(q) + b`,
-    with :math:`\phi = (\sin q, \cos q)` for angles and :math:`q` otherwise, so gravity does not masquerade as
-    inertia; the RMS ratio of ``tau`` to ``qddot`` when no diagonal entry is positive. Only its order of magnitude
+    The same least-squares fit as the training run's identification phase
+    (:func:`llearn_torchrl.trainers.estimate_scales`): :math:`\tau \approx M \ddot q + b + K \dot q + P \phi(q)`,
+    the geometric mean of the constant inertia's positive eigenvalues as ``energy_scale`` (gravity does not
+    masquerade as inertia), the RMS of ``tau`` per coordinate as ``force_scale``. Only the order of magnitude
     matters: the networks then output numbers of order one.
 
     Examples:
         >>> from llearn_torchrl.data import arm_dataset
         >>> scales = estimate_scales(arm_dataset(episodes=4, samples=100))
-        >>> 0.3 < scales["energy_scale"] < 3, len(scales["force_scale"])
+        >>> 0.1 < scales["energy_scale"] < 3, len(scales["force_scale"])
         (True, 2)
     """
     if dataset.qddot is None or dataset.qdot is None:
         raise ValueError("estimate_scales: the dataset needs qdot and qddot (run estimate_derivatives first).")
-    n = dataset.n_dof
-    angular = [True] * n if angular is None else [bool(a) for a in angular]
-    q = dataset.q
-    phi = [np.sin(q[:, i:i + 1]) if a else q[:, i:i + 1] for i, a in enumerate(angular)]
-    phi += [np.cos(q[:, i:i + 1]) for i, a in enumerate(angular) if a]
-    X = np.concatenate([dataset.qddot, dataset.qdot, *phi, np.ones((len(dataset), 1))], 1)
-    coef, *_ = np.linalg.lstsq(X, dataset.tau, rcond=None)
-    diag = np.diag(coef[:n, :n])
-    rms = lambda x: np.sqrt(np.mean(x**2, 0))  # noqa: E731
-    force_scale = np.maximum(rms(dataset.tau), 1e-12)
-    if (diag > 0).any():
-        energy = float(np.exp(np.log(diag[diag > 0]).mean()))
-    else:
-        energy = float(np.exp(np.log(force_scale / np.maximum(rms(dataset.qddot), 1e-12)).mean()))
-    return {"energy_scale": energy, "force_scale": force_scale.tolist()}
+    as_tensor = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.float64)  # noqa: E731
+    scales = identification_scales(as_tensor(dataset.q), as_tensor(dataset.qdot), as_tensor(dataset.qddot),
+                                   as_tensor(dataset.tau), None if angular is None else torch.as_tensor(angular))
+    return {"energy_scale": scales["inertia_scale"], "force_scale": scales["force_scale"]}
 
 
 # ------------------------------------------------------------------ metrics

@@ -3,12 +3,18 @@ from __future__ import annotations
 
 import os
 
-import matplotlib
+import numpy as np
+from tensordict import TensorDictBase
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from tensordict import TensorDictBase  # noqa: E402
+
+def _pyplot():
+    """matplotlib's pyplot on the Agg backend, imported on first use (it costs about half a second at import)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def plot_tracking(rollouts: dict[str, TensorDictBase], path: str | os.PathLike, *, names=None, title: str = "") -> None:
@@ -20,6 +26,7 @@ def plot_tracking(rollouts: dict[str, TensorDictBase], path: str | os.PathLike, 
         path: output image file.
         names: coordinate names for the panel titles.
     """
+    plt = _pyplot()
     first = next(iter(rollouts.values()))
     n = first["next", "q"].shape[-1]
     names = names or [f"q{i + 1}" for i in range(n)]
@@ -65,6 +72,7 @@ def plot_suite(results: dict, path: str | os.PathLike, *, title: str = "") -> No
             overlay several methods (or ablations).
         path: output image file.
     """
+    plt = _pyplot()
     first = next(iter(results.values()))
     names = list(first.metrics)
     fig, axes = plt.subplots(len(names), 1, figsize=(7, 1.8 * len(names)), squeeze=False)

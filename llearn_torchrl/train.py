@@ -30,7 +30,7 @@ from llearn_torchrl.baselines import BASELINES
 from llearn_torchrl.checkpoint import controller_state, save_atomic
 from llearn_torchrl.envs.registry import ENVS, angular_coordinates, make_env, reference, true_model
 from llearn_torchrl.envs.trajectories import TrajectoryStack
-from llearn_torchrl.evaluation import evaluate_suite, evaluate_tracking
+from llearn_torchrl.evaluation import evaluate_controllers, evaluate_tracking
 from llearn_torchrl.models import InverseDynamicsMLP, ModelFree
 from llearn_torchrl.modules.gains import lyapunov_gains
 from llearn_torchrl.objectives.delan_loss import DeLaNLoss
@@ -149,11 +149,18 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     else:
         raise ValueError(f"Unknown algo {cfg.algo.name!r}: expected llearn, oracle, modelfree or one of {sorted(BASELINES)}.")
     scales = summary.get("scales")
-    test = evaluate_suite(test_env, controller)
+    # every row's controller on the test references at once: one batched env, copies of the suite side by side
+    rows = {cfg.algo.name: controller, **{label: ablation.pop("controller") for label, ablation in ablations.items()}}
+    references = [reference(env_name, name) for name in roles["test"]]
+    scoring_env = make_env(env_name, TrajectoryStack(references * len(rows)), batch_size=len(references) * len(rows),
+                           **_eval_kwargs(env_kwargs))
+    scoring_env.set_seed(cfg.seed)
+    results = evaluate_controllers(scoring_env, rows, roles["test"])
+    scoring_env.close()
+    test = results[cfg.algo.name]
     scored = {name: _scores(m) for name, m in test.metrics.items()}
-    for ablation in ablations.values():
-        scores = evaluate_suite(test_env, ablation.pop("controller")).metrics
-        ablation["test"] = {name: _scores(m) for name, m in scores.items()}
+    for label, ablation in ablations.items():
+        ablation["test"] = {name: _scores(m) for name, m in results[label].metrics.items()}
     first = scored[roles["test"][0]]
     result = {
         "env": env_name, "protocol": cfg.protocol, "algo": cfg.algo.name, "seed": int(cfg.seed),
@@ -503,16 +510,16 @@ def _checkpointer(cfg: DictConfig, out_dir: Path):
     return save
 
 
-@hydra.main(config_path="configs", config_name="config", version_base="1.3")
-def main(cfg: DictConfig) -> dict:
+def execute(cfg: DictConfig, out_dir: Path) -> dict:
+    """:func:`run` with the command's error handling: a bad configuration, a diverged model or an interruption ends
+    with one message (``SystemExit``) that says what to change, never a traceback."""
     if "env" not in cfg:
         sys.exit(
             "No environment selected. Choose one with +env=NAME, e.g. `python -m llearn_torchrl.train +env=arm2dof`. "
             f"Available envs: {', '.join(sorted(ENVS))}."
         )
-    out_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
-        result = run(cfg, out_dir)
+        return run(cfg, out_dir)
     except FloatingPointError as err:  # a NaN loss or a diverged model: stop, keep the last good state
         last = out_dir / STATE_FILE
         kept = f" The last good state is {last} (resume=true continues from it)." if last.exists() else ""
@@ -521,6 +528,11 @@ def main(cfg: DictConfig) -> dict:
         sys.exit(f"Invalid configuration: {err}")
     except KeyboardInterrupt:
         sys.exit(f"Interrupted. Continue with the same overrides plus: resume=true hydra.run.dir={out_dir}")
+
+
+@hydra.main(config_path="configs", config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> dict:
+    result = execute(cfg, Path(HydraConfig.get().runtime.output_dir))
     print(json.dumps({k: v for k, v in result.items() if not isinstance(v, dict)}))
     return result
 

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from _cli import run_in_process
 
 from llearn_torchrl.baselines import PIDPolicy, evaluate_pid, load_baseline, make_pid, pid_costs, train_pid, tune_pid
 from llearn_torchrl.envs import Arm2DOFEnv, arm_trajectory
@@ -20,6 +21,11 @@ TINY = {
     "sb3": ["collector.total_frames=96", "algo.learning_starts=48", "algo.batch_size=32", "algo.net_arch=[32,32]"],
 }
 TINY["td3"], TINY["sb3_sac"], TINY["sb3_td3"] = TINY["sac"], TINY["sb3"], TINY["sb3"]
+
+
+def _run(tmp_path, *overrides):
+    run_in_process(tmp_path, *overrides, f"hydra.run.dir={tmp_path}")
+    return json.loads((tmp_path / "eval.json").read_text())
 
 
 def _train(tmp_path, *overrides):
@@ -45,8 +51,8 @@ def _short_arm(batch_size=(), duration=1.0):
 
 @pytest.mark.parametrize("algo", ["pid", "sac", "td3", "sb3_sac", "sb3_td3"])
 def test_tiny_baseline_run_writes_the_common_outputs(tmp_path, algo):
-    result = _train(tmp_path, "+env=arm2dof", f"algo={algo}", "logger=csv" if algo == "sac" else "logger=none",
-                    *BASE, *TINY[algo])
+    result = _run(tmp_path, "+env=arm2dof", f"algo={algo}", "logger=csv" if algo == "sac" else "logger=none",
+                  *BASE, *TINY[algo])
     assert {"env", "trajectory", "algo", "seed", "samples", "rmse", "itae", "train_time_s"} <= result.keys()
     assert result["algo"] == algo and result["trajectory"] == "quintic" and result["train_time_s"] > 0
     assert (tmp_path / "tracking.png").stat().st_size > 10_000
@@ -69,8 +75,8 @@ def test_tiny_baseline_run_writes_the_common_outputs(tmp_path, algo):
 
 
 def test_tiny_td3_on_the_crazyflie(tmp_path):
-    result = _train(tmp_path, "+env=crazyflie", "algo=td3", "env.trajectory=step", "env.num_envs=2", "logger=none",
-                    "plot=false", "progress=false", "threads=1", *TINY["td3"])
+    result = _run(tmp_path, "+env=crazyflie", "algo=td3", "env.trajectory=step", "env.num_envs=2", "logger=none",
+                  "plot=false", "progress=false", "threads=1", *TINY["td3"])
     assert result["env"] == "crazyflie" and result["samples"] == 96
 
 

@@ -279,3 +279,28 @@ def test_thrust_exerts_no_torque_on_a_spinning_drone(make_env):
     w = torch.tensor(p.getBaseVelocity(body, physicsClientId=cid)[1], dtype=torch.float64)
     momentum_end = R @ J @ R.T @ w
     assert (momentum_end - momentum).norm() / momentum.norm() < 1e-3
+
+
+def test_the_agile_reference_discriminates_a_model_from_none(make_env):
+    """The paper's references cannot tell a model from none: on the step the same law with D = C = G = 0 tracks as
+    well as with the true model, so the bars above say nothing about a model. On the agile family (1 rad roll and
+    pitch, yaw 2t), with the gains of the rule (sized at the training family's attitudes), the true model is at
+    least 3x better than no model, so a check passed there does."""
+    from llearn_torchrl.models import ModelFree
+    from llearn_torchrl.modules import lyapunov_gains
+
+    family = crazyflie_trajectory("random_attitude", batch_size=(16,))
+    workspace = torch.cat([family(torch.full((16, 1), t))[0] for t in (0.5, 1.5, 2.5, 3.5, 4.5)])
+    gains = lyapunov_gains(CrazyflieAttitude.from_urdf(), workspace, 1 / 48)
+
+    def controller(model, env):
+        return LyapunovController(model, **gains, action_low=env.action_low, action_high=env.action_high)
+
+    scores = {}
+    for name in ("agile_sine", "step"):
+        env = make_env(name)
+        for label, model in (("model", CrazyflieAttitude.from_urdf()), ("none", ModelFree(3))):
+            ctrl = controller(model, env)
+            scores[name, label] = evaluate_tracking(ctrl.wrap_env(env), ctrl)[0]["rmse"]
+    assert 3 * scores["agile_sine", "model"] <= scores["agile_sine", "none"], scores
+    assert scores["step", "none"] < 3 * scores["step", "model"], scores  # the paper's step does not discriminate

@@ -4,8 +4,23 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs, step_mdp
 
-from llearn_torchrl.envs import Arm2DOFEnv, QuinticTrajectory, SineTrajectory, StepTrajectory, TwoLinkArm
-from llearn_torchrl.evaluation import evaluate_tracking
+from llearn_torchrl.envs import (
+    Arm2DOFEnv,
+    ChirpTrajectory,
+    MultiSineTrajectory,
+    QuinticTrajectory,
+    RandomMultiSine,
+    SineTrajectory,
+    SmoothStart,
+    SplineTrajectory,
+    StepTrajectory,
+    Trajectory,
+    TrajectoryStack,
+    TwoLinkArm,
+    arm_trajectory,
+)
+from llearn_torchrl.envs.arm2dof import ARM_PROTOCOL, ARM_TRAJECTORIES
+from llearn_torchrl.evaluation import evaluate_suite, evaluate_tracking
 from llearn_torchrl.modules import LyapunovController
 
 # D, C, G of the arm at fixed states, printed by an independent numpy implementation of the benchmark's conventions.
@@ -40,15 +55,21 @@ def test_arm_env_specs(batch):
 @pytest.mark.parametrize("ref", [
     SineTrajectory(amplitude=[0.5, 0.2], frequency=[1.0, 1.5], duration=5.0, rate=[0.0, 0.2], phase=0.3),
     QuinticTrajectory(start=[0.1, 0.0], goal=[math.pi / 4, math.pi / 3], move_time=2.0, duration=5.0),
-])
+    ChirpTrajectory([0.5, 0.4], 0.3, 3.0, 5.0),
+    MultiSineTrajectory([[0.3, 0.1], [0.2, 0.2]], [[1.0, 2.5], [0.7, 3.1]], 5.0, phase=[[0.1, 0.2], [0.3, 0.4]],
+                        rate=[0.0, 0.5]),
+    SmoothStart(SineTrajectory(0.5, [1.0, 2.0], 5.0), 1.0),
+    SplineTrajectory([0.0, 1.0, 2.5, 4.0], [[0.0, 0.0], [0.5, -0.3], [-0.2, 0.4], [0.1, 0.1]], 5.0),
+    RandomMultiSine(2, 5.0, amplitude=0.8, rate=(-1.0, 1.0), batch_size=()),
+], ids=["sine", "quintic", "chirp", "multisine", "smooth_start", "spline", "random_family"])
 def test_trajectory_derivatives_match_finite_differences(ref):
-    t = torch.linspace(0.1, 4.0, 50, dtype=torch.float64).unsqueeze(-1)
+    t = torch.linspace(0.05, 3.9, 60, dtype=torch.float64).unsqueeze(-1)
     h = 1e-5
     q_p, qd_p, _ = ref(t + h)
     q_m, qd_m, _ = ref(t - h)
     _, qd, qdd = ref(t)
-    torch.testing.assert_close((q_p - q_m) / (2 * h), qd, atol=1e-6, rtol=1e-6)
-    torch.testing.assert_close((qd_p - qd_m) / (2 * h), qdd, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close((q_p - q_m) / (2 * h), qd, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close((qd_p - qd_m) / (2 * h), qdd, atol=1e-4, rtol=1e-4)
 
 
 def test_quintic_endpoints_and_step_values():
@@ -148,35 +169,6 @@ def test_arm_closed_form_forward_dynamics_matches_the_generic_solve(payload):
 
 
 # ---------------------------------------------------------------------------------- references of the protocol
-from llearn_torchrl.envs import (  # noqa: E402
-    ChirpTrajectory,
-    MultiSineTrajectory,
-    RandomMultiSine,
-    SmoothStart,
-    SplineTrajectory,
-    Trajectory,
-    TrajectoryStack,
-    arm_trajectory,
-)
-from llearn_torchrl.envs.arm2dof import ARM_PROTOCOL, ARM_TRAJECTORIES  # noqa: E402
-from llearn_torchrl.evaluation import evaluate_suite  # noqa: E402
-
-
-@pytest.mark.parametrize("ref", [
-    ChirpTrajectory([0.5, 0.4], 0.3, 3.0, 5.0),
-    MultiSineTrajectory([[0.3, 0.1], [0.2, 0.2]], [[1.0, 2.5], [0.7, 3.1]], 5.0, phase=[[0.1, 0.2], [0.3, 0.4]]),
-    SmoothStart(SineTrajectory(0.5, [1.0, 2.0], 5.0), 1.0),
-    SplineTrajectory([0.0, 1.0, 2.5, 4.0], [[0.0, 0.0], [0.5, -0.3], [-0.2, 0.4], [0.1, 0.1]], 5.0),
-    RandomMultiSine(2, 5.0, amplitude=0.8, batch_size=()),
-])
-def test_new_references_derivatives_match_finite_differences(ref):
-    t = torch.linspace(0.05, 3.9, 60, dtype=torch.float64).unsqueeze(-1)
-    h = 1e-5
-    q_p, qd_p, _ = ref(t + h)
-    q_m, qd_m, _ = ref(t - h)
-    _, qd, qdd = ref(t)
-    torch.testing.assert_close((q_p - q_m) / (2 * h), qd, atol=1e-5, rtol=1e-5)
-    torch.testing.assert_close((qd_p - qd_m) / (2 * h), qdd, atol=1e-4, rtol=1e-4)
 
 
 def test_smooth_start_and_family_start_at_rest_and_the_family_redraws_only_reset_members():

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from _cli import run_in_process
 
 from llearn_torchrl import (
     DeLaN,
@@ -24,11 +25,11 @@ from llearn_torchrl.envs import Arm2DOFEnv, TwoLinkArm
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _entry(tmp_path, *overrides):
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    cmd = [sys.executable, "-m", "llearn_torchrl.train", "+env=arm2dof", "logger=none", "progress=false",
-           f"hydra.run.dir={tmp_path}", *overrides]
-    return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+def _entry(tmp_path, *overrides, env="+env=arm2dof") -> str:
+    """The command's error path in this process; returns the one message it ends with."""
+    with pytest.raises(SystemExit) as exit_info:
+        run_in_process(tmp_path, *([env] if env else []), "logger=none", "progress=false", *overrides)
+    return str(exit_info.value)
 
 
 @pytest.mark.parametrize("overrides, message", [
@@ -41,11 +42,9 @@ def _entry(tmp_path, *overrides):
     (["noise.sigma_init=-1.0"], "sigma_init must be finite and >= 0"),
 ])
 def test_invalid_configuration_stops_before_any_work(tmp_path, overrides, message):
-    proc = _entry(tmp_path, *overrides)
-    assert proc.returncode != 0
-    assert "Invalid configuration" in proc.stderr and message in proc.stderr
-    assert "Traceback" not in proc.stderr
-    assert not (tmp_path / "state.pt").exists()
+    text = _entry(tmp_path, *overrides)
+    assert text.startswith("Invalid configuration") and message in text, text
+    assert not (tmp_path / "state.pt").exists() and not (tmp_path / "eval.json").exists()
 
 
 def test_unknown_env_is_named(tmp_path):
@@ -53,6 +52,11 @@ def test_unknown_env_is_named(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "llearn_torchrl.train", "+env=moonlander", f"hydra.run.dir={tmp_path}"],
                           capture_output=True, text=True, env=env, timeout=120)
     assert proc.returncode != 0 and "moonlander" in proc.stderr
+
+
+def test_missing_env_lists_the_available_ones(tmp_path):
+    text = _entry(tmp_path, env=None)
+    assert "+env=NAME" in text and "arm2dof" in text and "crazyflie" in text
 
 
 def test_checkpoint_with_another_model_shape_is_rejected(tmp_path):
@@ -123,3 +127,19 @@ def test_true_model_unaffected_by_observation_noise_bounds():
     from llearn_torchrl.evaluation import evaluate_tracking
     metrics, rollout = evaluate_tracking(env, controller)
     assert rollout.shape[0] == env.horizon and metrics["rmse"] < 0.01
+
+
+@pytest.mark.parametrize("select_by", ["rmse", "itae", "last"])
+def test_the_kept_model_is_the_one_select_by_names(select_by):
+    trainer = _trainer(Arm2DOFEnv("quintic", batch_size=8), DeLaN(2, hidden_sizes=(8,)), total=288, per_batch=96,
+                       updates_per_iteration=5, sigma=2.0, select_by=select_by)
+    summary = trainer.train()
+    history = trainer.history
+    assert len(history) == 3
+    if select_by == "last":
+        expected = 3
+    else:
+        expected = min(history, key=lambda record: record[select_by])["iteration"]
+    assert summary["selected_iteration"] == expected
+    with pytest.raises(ValueError, match="select_by"):
+        _trainer(Arm2DOFEnv("quintic", batch_size=8), DeLaN(2, hidden_sizes=(8,)), updates_per_iteration=1, select_by="loss")

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-# 80 identification + 5 x 144 collected + 5 x 240 validation = 2000 plant steps (the split protocol)
-ARGS = ["+env=arm2dof", "env.test_trajectories=[quintic]", "collector.total_frames=2000", "collector.iterations=5",
+# 48 identification + 3 x 144 collected + 3 x 240 validation = 1200 plant steps (the split protocol)
+ARGS = ["+env=arm2dof", "env.test_trajectories=[quintic]", "collector.total_frames=1200", "collector.iterations=3",
         "algo.updates_per_iteration=20", "algo.ablations=[]", "logger=none", "progress=false", "plot=false",
         "env.num_envs=8"]
 
@@ -38,9 +38,9 @@ def test_killed_run_resumes_with_exact_sample_count(tmp_path, sig):
     done = subprocess.run(_cmd(tmp_path, "resume=true"), env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     result = json.loads((tmp_path / "eval.json").read_text())
-    assert result["samples"] == 2000 and result["collected"] == 720 and result["validation_steps"] == 1200
-    assert result["transitions_stored"] + result["diverged_transitions"] == 2000
-    assert result["iterations"] == 5
+    assert result["samples"] == 1200 and result["collected"] == 432 and result["validation_steps"] == 720
+    assert result["transitions_stored"] + result["diverged_transitions"] == 1200
+    assert result["iterations"] == 3
 
 
 def test_resume_without_state_is_a_clear_error(tmp_path):

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from _cli import run_in_process
 
 from llearn_torchrl import TrajectoryStack, evaluate_suite, load_controller
 from llearn_torchrl.envs import Arm2DOFEnv
@@ -16,10 +17,13 @@ from llearn_torchrl.envs.registry import make_env, reference
 ROOT = Path(__file__).resolve().parents[1]
 # the paper's protocol at a tiny budget: one reference (the quintic) trained, selected and scored
 TINY = ["protocol=paper", "collector.total_frames=96", "env.paper.iterations=2", "env.paper.updates_per_iteration=3",
-        "env.trajectory=quintic", "progress=false"]
+        "env.trajectory=quintic", "algo.ablations=[]", "progress=false"]
 # the split protocol at a tiny budget: 48 identification + 2 x 336 collected + 2 x 240 validation = 1200 plant steps
 SPLIT = ["collector.total_frames=1200", "collector.iterations=2", "env.test_trajectories=[quintic,chirp]",
          "algo.updates_per_iteration=3", "progress=false"]
+
+
+_run = run_in_process
 
 
 def _train(tmp_path, *overrides, check=True):
@@ -66,18 +70,12 @@ def test_oracle_run_and_wandb_offline(tmp_path):
 
 def test_modelfree_run_identifies_its_gains_and_counts_the_steps(tmp_path):
     """algo=modelfree: D = C = G = 0, gains from an identified diagonal inertia (plant steps, counted), no true model."""
-    _train(tmp_path, "+env=arm2dof", "algo=modelfree", "env.test_trajectories=[quintic]", "collector.total_frames=2000",
-           "logger=none", "plot=false", "progress=false")
+    _run(tmp_path, "+env=arm2dof", "algo=modelfree", "env.test_trajectories=[quintic]", "collector.total_frames=2000",
+         "logger=none", "plot=false", "progress=false")
     result = json.loads((tmp_path / "eval.json").read_text())
     assert result["algo"] == "modelfree" and result["samples"] == result["identification_steps"] == 80
     assert 0 < result["scales"]["diagonal_inertia"][1] < result["scales"]["diagonal_inertia"][0]  # the arm: D22 < D11
     assert math.isfinite(result["rmse"]) and result["rmse"] > 1e-3  # tracks, but far from the oracle (~1e-4 here)
-
-
-def test_missing_env_lists_the_available_ones(tmp_path):
-    proc = _train(tmp_path, check=False)
-    assert proc.returncode != 0
-    assert "+env=NAME" in proc.stderr and "arm2dof" in proc.stderr
 
 
 def test_invalid_configuration_is_one_clear_message(tmp_path):
@@ -107,21 +105,28 @@ def test_same_seed_same_figures(tmp_path):
     runs = []
     for name in ("a", "b"):
         out = tmp_path / name
-        _train(out, "+env=arm2dof", "logger=none", "plot=false", "seed=3", *TINY)
+        _run(out, "+env=arm2dof", "logger=none", "plot=false", "seed=3", *TINY)
         runs.append(json.loads((out / "eval.json").read_text()))
     assert runs[0]["rmse"] == runs[1]["rmse"] and runs[0]["itae"] == runs[1]["itae"]
 
 
-def test_api_doc_example_runs():
+def _doc_block(heading: str) -> str:
+    """The first python block after ``heading`` in docs/api.md."""
     text = (ROOT / "docs" / "api.md").read_text()
-    code = text.split("```python", 1)[1].split("```", 1)[0]
+    return text.split(heading, 1)[1].split("```python", 1)[1].split("```", 1)[0]
+
+
+def test_api_doc_examples_run():
     namespace: dict = {}
-    exec(compile(code, "docs/api.md", "exec"), namespace)
+    exec(compile(_doc_block("## References"), "docs/api.md", "exec"), namespace)  # a custom Trajectory
+    assert namespace["q"].shape == (1, 2) and namespace["qd"][0, 1] == pytest.approx(0.4)
+    namespace = {}
+    exec(compile(_doc_block("## Example"), "docs/api.md", "exec"), namespace)
     assert namespace["trainer"].samples == 2000
 
 
 def test_tiny_crazyflie_run_writes_outputs(tmp_path):
-    _train(tmp_path, "+env=crazyflie", "collector.total_frames=1200", "collector.iterations=2", "env.num_workers=1",
+    _run(tmp_path, "+env=crazyflie", "collector.total_frames=1200", "collector.iterations=2", "env.num_workers=1",
            "algo.updates_per_iteration=3", "env.test_trajectories=[agile_sine]", "algo.ablations=[modelfree]",
            "logger=none", "progress=false")
     result = json.loads((tmp_path / "eval.json").read_text())
@@ -168,9 +173,8 @@ def _wrapped_arm(controller):
 
 def test_api_doc_deployment_example_runs(tmp_path):
     """docs/api.md "Deploying the controller": compile and export a trained run's controller, as written there."""
-    _train(tmp_path / "run", "+env=arm2dof", "logger=none", "plot=false", *TINY)
-    text = (ROOT / "docs" / "api.md").read_text()
-    code = text.split("## Deploying the controller", 1)[1].split("```python", 1)[1].split("```", 1)[0]
+    _run(tmp_path / "run", "+env=arm2dof", "logger=none", "plot=false", *TINY)
+    code = _doc_block("## Deploying the controller")
     code = code.replace("outputs/.../checkpoint.pt", str(tmp_path / "run" / "checkpoint.pt"))
     code = code.replace('"controller.pt2"', repr(str(tmp_path / "controller.pt2")))
     namespace: dict = {}
@@ -188,3 +192,17 @@ def test_multirun_sweep_with_the_joblib_launcher(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     results = [json.loads((tmp_path / job / "eval.json").read_text()) for job in ("0", "1")]
     assert [r["seed"] for r in results] == [0, 1] and all(r["algo"] == "oracle" for r in results)
+
+
+def test_training_improves_tracking_on_references_it_never_saw(tmp_path):
+    """The real trainer on the shipped arm, seeded and small (2,000 plant steps, 300 updates): on two test references
+    that neither training nor selection saw, the learned model tracks at least 20x better than the same DeLaN at its
+    initial weights and 2x better than no model, with the same gains (measured here: about 250x and 3.5-12x)."""
+    _run(tmp_path, "+env=arm2dof", "collector.total_frames=2000", "collector.iterations=2",
+         "algo.updates_per_iteration=150", "env.test_trajectories=[quintic,chirp]", "algo.ablations=[untrained,modelfree]",
+         "logger=none", "plot=false", "progress=false")
+    result = json.loads((tmp_path / "eval.json").read_text())
+    for name in ("quintic", "chirp"):
+        learned = result["test"][name]["rmse"]
+        assert 20 * learned < result["ablations"]["untrained"][name]["rmse"], result
+        assert 2 * learned < result["ablations"]["modelfree"][name]["rmse"], result

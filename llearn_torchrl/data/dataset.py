@@ -39,7 +39,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.signal import savgol_filter
 from tensordict import TensorDict, TensorDictBase
 
 from llearn_torchrl.systems import LagrangianSystem
@@ -488,6 +487,8 @@ def estimate_derivatives(dataset: RobotDataset, *, window: int = 9, polyorder: i
         >>> bool(np.abs(est.qdot[:, 0] - np.cos(t)).max() < 1e-4), bool(np.abs(est.qddot[:, 0] + np.sin(t)).max() < 1e-3)
         (True, True)
     """
+    from scipy.signal import savgol_filter  # imported here: scipy.signal costs 0.7 s at import
+
     if window < 3 or window % 2 == 0:
         raise ValueError(f"estimate_derivatives: window must be an odd number of samples >= 3, got {window}.")
     from_q = smooth_velocities or dataset.qdot is None

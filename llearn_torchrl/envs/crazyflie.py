@@ -26,6 +26,7 @@ from pathlib import Path
 import pybullet as p
 import torch
 
+from llearn_torchrl.envs.pybullet_clients import PyBulletClients
 from llearn_torchrl.envs.tracking import TrackingEnvBase
 from llearn_torchrl.envs.trajectories import RandomMultiSine, SineTrajectory, SmoothStart, StepTrajectory, Trajectory
 from llearn_torchrl.systems import LagrangianSystem
@@ -266,7 +267,7 @@ def crazyflie_trajectory(name: str, *, batch_size=(), **overrides) -> Trajectory
 
 
 # ------------------------------------------------------------------------------------------- environment
-class CrazyflieEnv(TrackingEnvBase):
+class CrazyflieEnv(PyBulletClients, TrackingEnvBase):
     r"""Crazyflie 2.0 attitude tracking in PyBullet (DIRECT, one client per batch element), 240 Hz / 48 Hz.
 
     Each control step holds the action, the generalised force :math:`u` in Euler coordinates, for ``substeps``
@@ -361,16 +362,7 @@ class CrazyflieEnv(TrackingEnvBase):
         self.altitude_reward = (weight, scale)
         self.urdf_path = Path(urdf_path)
         self._n = max(1, self.batch_size.numel())
-        self._clients: list[int] = []
-        self._bodies: list[int] = []
-        try:
-            for _ in range(self._n):
-                cid = p.connect(p.DIRECT)
-                self._clients.append(cid)
-                self._bodies.append(self._load(cid))
-        except Exception:
-            self._disconnect()
-            raise
+        self._connect(self._n, self._load)
         self._yaw = [0.0] * self._n  # unwrapped yaw of each drone
         self._position = torch.zeros((*self.batch_size, 3), dtype=self.dtype)
 
@@ -509,19 +501,6 @@ class CrazyflieEnv(TrackingEnvBase):
         ct = math.copysign(max(abs(ct), 1e-9), ct)
         yaw_rate = (sp * oy + cp * oz) / ct
         return (roll, pitch, yaw), (ox + yaw_rate * math.sin(pitch), cp * oy - sp * oz, yaw_rate)
-
-    # ------------------------------------------------------------------ cleanup
-    def _disconnect(self) -> None:
-        for cid in self._clients:
-            try:
-                p.disconnect(physicsClientId=cid)
-            except p.error:  # already gone
-                pass
-        self._clients, self._bodies = [], []
-
-    def close(self, *, raise_if_closed: bool = True):
-        self._disconnect()
-        super().close(raise_if_closed=raise_if_closed)
 
 
 __all__ = [

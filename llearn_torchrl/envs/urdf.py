@@ -24,6 +24,7 @@ import pybullet as p
 import pybullet_data
 import torch
 
+from llearn_torchrl.envs.pybullet_clients import PyBulletClients
 from llearn_torchrl.envs.tracking import TrackingEnvBase
 from llearn_torchrl.envs.trajectories import QuinticTrajectory, SineTrajectory, Trajectory
 from llearn_torchrl.systems import LagrangianSystem
@@ -316,7 +317,7 @@ def iiwa_trajectory(name: str = "sine", **overrides) -> Trajectory:
 
 
 # ------------------------------------------------------------------------------------------- environment
-class URDFArmEnv(TrackingEnvBase):
+class URDFArmEnv(PyBulletClients, TrackingEnvBase):
     r"""Joint-torque tracking of a fixed-base URDF manipulator in PyBullet (DIRECT, one client per batch element).
 
     The action is the joint torque vector :math:`u` (N m, PyBullet's order of the revolute joints, see
@@ -441,13 +442,8 @@ class URDFArmEnv(TrackingEnvBase):
         if check_limits:
             self._check_reference()
         self._n = max(1, self.batch_size.numel())
-        self._clients: list[int] = []
-        self._bodies: list[int] = []
+        self._connect(self._n, self._load)
         try:
-            for _ in range(self._n):
-                cid = p.connect(p.DIRECT)
-                self._clients.append(cid)
-                self._bodies.append(self._load(cid))
             self._check_damping()
         except Exception:
             self._disconnect()
@@ -552,19 +548,6 @@ class URDFArmEnv(TrackingEnvBase):
         out = torch.tensor(rows, dtype=self.dtype)
         self._q.view(-1, n).copy_(out[:, :n])
         self._qdot.view(-1, n).copy_(out[:, n:])
-
-    # ------------------------------------------------------------------ cleanup
-    def _disconnect(self) -> None:
-        for cid in self._clients:
-            try:
-                p.disconnect(physicsClientId=cid)
-            except p.error:  # already gone
-                pass
-        self._clients, self._bodies = [], []
-
-    def close(self, *, raise_if_closed: bool = True):
-        self._disconnect()
-        super().close(raise_if_closed=raise_if_closed)
 
 
 __all__ = [

@@ -8,3 +8,4 @@ gains:
   integral_damping: 1.0
 noise_fraction: 0.15
 identification_fraction: 0.04
+ablations: []           # no ablation rows (those come with algo=llearn runs)

@@ -6,3 +6,4 @@ gains:
   lambda_rate: 0.5
   sliding_rate: 0.5
   integral_damping: 1.0
+ablations: []           # no ablation rows (those come with algo=llearn runs)

@@ -10,7 +10,7 @@ env:
   trajectory: step
   num_envs: 8            # drones simulated side by side during collection (one PyBullet client each)
   num_workers: 2         # collection processes (one per core), num_envs / num_workers drones each; 1 = this process
-                         # (8 drones: 2 processes collect 1.2-1.4x faster than 1; 4 drones: no gain, see results.md)
+                         # (8 drones: 2 processes collect 1.2x faster end to end, 1.46x in the perf table; 4 drones: no gain)
   collection_max_tracking_error: 1.0  # rad (runaway guard of L-Learning's collection)
   inertia_scale: null    # DeLaN's energy unit, kg m^2; null = estimated in the identification phase
   force_scale: null      # DeLaNLoss's force unit per coordinate, N m; null = estimated likewise
