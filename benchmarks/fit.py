@@ -9,9 +9,15 @@ the first 4, 8 or 16 of the others. Rows: derivative path (structured / hessian)
 simulator's, or Savitzky-Golay estimates from ``qdot`` or from ``q`` alone), training samples, updates; columns:
 test MSEs (mean over test samples of the squared error summed over coordinates) of the torque (on the test inputs
 the fit had: estimated ``qddot`` where it trained on estimates; and on the simulator's exact inputs) and of each
-term of eq. (4), the untrained model's torque MSE, and the training wall time. Prints a markdown table and checks the bars
-of the issue: a 20k-update fit on the 3k-sample log within 120 s, and the estimated-``qddot`` fit's test torque MSE
-within 3x of the fit that had ``qddot``. Nothing is written to docs/results.md.
+term of eq. (4), the untrained model's torque MSE, and the training wall time. Writes the table (section ``fit`` of
+docs/results.md) and checks the bars of the issue: a 20k-update fit on the 3k-sample log within 120 s, and the
+estimated-``qddot`` fit's test torque MSE within 3x of the fit that had ``qddot``.
+
+    python benchmarks/fit.py --round-trip   # logs -> fit -> controller (section ``fit-round-trip``), 3 seeds
+
+The round trip: an arm training run at its default budget writes its log (``save_dataset=true``), the fit command's
+defaults fit a DeLaN to it, and ``load_fitted_controller`` drives the arm with the rule's gains on every test
+reference, beside the same law and gains on the true model and on no model.
 """
 from __future__ import annotations
 
@@ -21,7 +27,7 @@ import time
 from pathlib import Path
 
 import torch
-from _report import command, machine, stamp
+from _report import command, machine, mean_std, run_training, stamp, write_section
 
 from llearn_torchrl.data import arm_dataset, split_episodes
 from llearn_torchrl.fit import evaluate_model, fit_model
@@ -108,19 +114,80 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (the issue's bar: 1)")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows to this JSON file")
+    parser.add_argument("--round-trip", action="store_true", help="logs -> fit -> controller on the arm instead")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="round trip: training seeds")
     args = parser.parse_args()
+    if args.round_trip:
+        torch.set_num_threads(args.threads)
+        return round_trip([0] if args.quick else args.seeds,
+                          ["collector.total_frames=2000", "collector.iterations=2"] if args.quick else [])
     if args.quick:
         args.samples, args.updates, args.hessian_updates, args.q_only_updates = [600, 2400], [200], [50], [200]
     torch.set_num_threads(args.threads)
     start = time.perf_counter()
     rows = run(args.samples, args.updates, args.hessian_updates, ["given", "qdot", "q"], args.q_only_updates, args.seed)
-    print(f"\n### Offline DeLaN fit on the 2-DOF arm\n\n`{command()}`, {stamp()}; {machine()}.\n"
-          f"Test set: 4 held-out episodes (600 samples); batch 512, Adam lr 3e-3, warm-up + cosine, seed {args.seed}.\n")
-    print(table(rows))
-    print("\n" + "\n".join(bars(rows)))
-    print(f"\n(total {time.perf_counter() - start:.0f} s)")
+    text = "\n".join([
+        "## Offline DeLaN fit on the 2-DOF arm (issue 10)", "",
+        f"Command: `{command()}` — {stamp()} — {machine()}.",
+        f"Test set: 4 held-out episodes (600 samples); batch 512, Adam lr 3e-3, warm-up + cosine, seed {args.seed}.", "",
+        table(rows), "", *bars(rows), "", f"(total {time.perf_counter() - start:.0f} s)"])
+    print(text)
+    data = {"command": command(), "machine": machine(), "date": stamp(), "rows": rows}
+    write_section("fit", text, data)
     if args.json:
-        args.json.write_text(json.dumps({"command": command(), "machine": machine(), "rows": rows}, indent=2))
+        args.json.write_text(json.dumps(data, indent=2))
+
+
+def round_trip(seeds: list[int], extra: list[str]) -> None:
+    """Logs -> fit -> controller on the arm, scored on every test reference against the same-gains oracle."""
+    import tempfile
+
+    from llearn_torchrl.data import load_dataset
+    from llearn_torchrl.envs import TrajectoryStack, TwoLinkArm
+    from llearn_torchrl.envs.registry import make_env, reference
+    from llearn_torchrl.evaluation import evaluate_controllers
+    from llearn_torchrl.fit import _workspace, load_fitted_controller, save_model
+    from llearn_torchrl.models import ModelFree
+    from llearn_torchrl.trainers.factories import make_controller
+
+    tmp = Path(tempfile.mkdtemp(prefix="round-trip-"))
+    rows = []
+    for seed in seeds:
+        out = tmp / f"seed{seed}"
+        run = run_training(["+env=arm2dof", f"seed={seed}", "save_dataset=true", "algo.ablations=[]", "logger=none",
+                            "progress=false", "plot=false", *extra], out)
+        log = load_dataset(out / "dataset.npz")
+        fit = fit_model(log, seed=seed, progress=False)  # the fit command's defaults
+        save_model(out / "model.pt", fit.model, fit.model_kwargs, extra={"workspace": _workspace(fit.train)})
+        names = run["test_trajectories"]
+        env = make_env("arm2dof", TrajectoryStack([reference("arm2dof", n) for n in names] * 3), batch_size=3 * len(names))
+        fitted, _ = load_fitted_controller(out / "model.pt", env)
+        gains = {k: v for k, v in fitted.gains().items() if k in ("Lambda", "H", "A", "alpha")}
+        scores = evaluate_controllers(env, {"fitted": fitted, "oracle": make_controller(TwoLinkArm(), env, **gains),
+                                            "model-free": make_controller(ModelFree(2), env, **gains)}, names)
+        rows.append({"seed": seed, "log_samples": len(log), "fit": fit.metrics,
+                     "rmse": {k: {n: v.metrics[n]["rmse"] for n in names} for k, v in scores.items()}})
+    names = rows[0]["rmse"]["fitted"].keys()
+    lines = ["## Logs -> fit -> controller on the arm (issue 10)", "",
+             f"Command: `{command()}` — {stamp()} — {machine()}.",
+             f"Seeds {seeds}: each an L-Learning arm run at its default budget with `save_dataset=true` "
+             f"({rows[0]['log_samples']} logged plant steps), fitted by the fit command's defaults "
+             f"({rows[0]['fit']['updates']} updates, {mean_std([r['fit']['wall_s'] for r in rows])} s; test torque MSE "
+             f"{mean_std([r['fit']['torque_mse'] for r in rows])} against "
+             f"{mean_std([r['fit']['untrained_torque_mse'] for r in rows])} untrained), driving the arm through "
+             "`load_fitted_controller` (the rule's gains). The oracle and model-free rows use the fitted controller's "
+             "gains.", "",
+             "| test reference | fitted RMSE | oracle RMSE | model-free RMSE | fitted / oracle (worst seed) | within 1.5x |",
+             "|---|---|---|---|---|---|"]
+    for n in names:
+        ratio = max(r["rmse"]["fitted"][n] / r["rmse"]["oracle"][n] for r in rows)
+        lines.append(f"| {n} | {mean_std([r['rmse']['fitted'][n] for r in rows])} | "
+                     f"{mean_std([r['rmse']['oracle'][n] for r in rows])} | "
+                     f"{mean_std([r['rmse']['model-free'][n] for r in rows])} | {ratio:.3g} | "
+                     f"{'yes' if ratio <= 1.5 else 'no'} |")
+    text = "\n".join(lines)
+    print(text)
+    write_section("fit-round-trip", text, {"command": command(), "machine": machine(), "date": stamp(), "rows": rows})
 
 
 if __name__ == "__main__":

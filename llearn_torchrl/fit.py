@@ -338,6 +338,45 @@ def load_model(path: str | os.PathLike) -> DeLaN:
     return model.eval()
 
 
+def _workspace(dataset: RobotDataset, size: int = 2048) -> torch.Tensor:
+    """Up to ``size`` configurations of the training episodes (evenly spaced rows): where the log's robot moved."""
+    rows = np.linspace(0, len(dataset) - 1, min(size, len(dataset))).round().astype(int)
+    return torch.as_tensor(dataset.q[rows], dtype=torch.float32)
+
+
+def load_fitted_controller(path: str | os.PathLike, env, *, lambda_rate: float = 0.5, sliding_rate: float = 0.5,
+                           integral_damping: float | None = 1.0, alpha=(5.0, 0.1, 1.0)):
+    """A :class:`~llearn_torchrl.modules.LyapunovController` on a fitted ``model.pt`` for ``env``'s limits and period.
+
+    The gains come from the fitted model by the training runs' rule (:func:`~llearn_torchrl.modules.lyapunov_gains`),
+    sized at the configurations of the log's training episodes (saved in ``model.pt`` as ``workspace``): no tuning
+    on the robot. Returns ``(controller, state)``, ``state`` the file's contents (metrics, metadata).
+
+    Examples:
+        >>> import tempfile
+        >>> from llearn_torchrl.envs import Arm2DOFEnv
+        >>> with tempfile.TemporaryDirectory() as tmp:
+        ...     path = save_model(f"{tmp}/model.pt", DeLaN(2, hidden_sizes=(8,)), {"hidden_sizes": [8]},
+        ...                       extra={"workspace": torch.zeros(4, 2)})
+        ...     controller, _ = load_fitted_controller(path, Arm2DOFEnv("quintic"))
+        >>> controller.gains()["Lambda"][0][0]
+        24.0
+    """
+    from llearn_torchrl.modules.gains import lyapunov_gains
+    from llearn_torchrl.trainers.factories import make_controller
+
+    model = load_model(path)
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    workspace = state.get("workspace")
+    if workspace is None:
+        raise ValueError(f"{str(path)!r} holds no workspace (configurations to size the gains at): refit with this "
+                         "version, or pass gains to make_controller(load_model(path), env, Lambda=..., H=...).")
+    base = getattr(env, "base_env", env)
+    gains = lyapunov_gains(model, workspace, base.control_dt, lambda_rate=lambda_rate, sliding_rate=sliding_rate,
+                           integral_damping=integral_damping)
+    return make_controller(model, env, **gains, alpha=alpha), state
+
+
 def plot_fit(model: DeLaN, dataset: RobotDataset, path: str | os.PathLike, *, title: str = "") -> None:
     """Predicted vs measured torque per coordinate over the dataset's episodes (laid end to end), and with the
     ground truth the decomposition of eq. (4): inertial, Coriolis and gravity forces, predicted vs true."""
@@ -397,8 +436,10 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     metrics = {"data": str(cfg.data), "seed": int(cfg.seed), **result.metrics}
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "fit.json").write_text(json.dumps(metrics, indent=2))
+    workspace = _workspace(result.train)
     save_model(out_dir / "model.pt", result.model, result.model_kwargs, metadata=dataset.metadata,
-               extra={"metrics": metrics, "history": result.history, "config": OmegaConf.to_container(cfg, resolve=True)})
+               extra={"metrics": metrics, "history": result.history, "config": OmegaConf.to_container(cfg, resolve=True),
+                      "workspace": workspace})
     if cfg.plot:
         plot_fit(result.model, result.test, out_dir / "fit.png",
                  title=f"test episodes: torque MSE {metrics['torque_mse']:.4g} (untrained "

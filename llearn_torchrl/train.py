@@ -28,6 +28,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from llearn_torchrl.baselines import BASELINES
 from llearn_torchrl.checkpoint import controller_state, save_atomic
+from llearn_torchrl.data import DatasetRecorder, save_dataset
 from llearn_torchrl.envs.registry import ENVS, angular_coordinates, make_env, reference, true_model
 from llearn_torchrl.envs.trajectories import TrajectoryStack
 from llearn_torchrl.evaluation import evaluate_controllers, evaluate_tracking
@@ -124,25 +125,28 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         return _run_baseline(cfg, out_dir, logger, started)
     roles = _roles(cfg)
     paper = cfg.protocol == "paper"
-    test_env = make_env(env_name, _suite(env_name, roles["test"]), batch_size=len(roles["test"]),
-                        **_eval_kwargs(env_kwargs))
-    test_env.set_seed(cfg.seed)
+    # one system on the first test reference: the plant's limits, control period and coordinates for the factories
+    test_env = make_env(env_name, roles["test"][0], batch_size=(), **_eval_kwargs(env_kwargs))
     gain_settings = _plain(cfg.algo.gains) if "gains" in cfg.algo else {}
     manual = _manual_gains(cfg)
     model_kwargs, summary, trainer = None, {"samples": 0, "train_time_s": 0.0}, None
     ablations: dict = {}
     if cfg.algo.name == "oracle":
         plant = true_model(env_name, **env_kwargs)
-        gains = manual or lyapunov_gains(plant, _workspace(env_name, roles["train"], cfg), test_env.control_dt,
+        gains = manual or lyapunov_gains(plant, _workspace(env_name, roles["train"]), test_env.control_dt,
                                          **gain_settings)
-        controller = make_controller(plant, test_env, **gains, alpha=_plain(cfg.controller.alpha))
+        controller = make_controller(plant, test_env, **gains, alpha=_alpha(cfg))
     elif cfg.algo.name == "modelfree":
         controller, summary = _modelfree(cfg, env_name, env_kwargs, roles, test_env, manual, gain_settings)
     elif cfg.algo.name == "llearn":
-        trainer, model_kwargs = _llearn(cfg, out_dir, env_name, env_kwargs, roles, test_env, logger, manual,
-                                        gain_settings, paper)
+        trainer, model_kwargs, opened, recorder = _llearn(cfg, out_dir, env_name, env_kwargs, roles, test_env, logger,
+                                                          manual, gain_settings, paper)
         untrained = copy.deepcopy(trainer.controller.model.state_dict())
         summary = trainer.train()
+        for env in opened:  # the validation and identification envs (PyBullet clients on the drone)
+            env.close()
+        if recorder is not None:
+            save_dataset(recorder.dataset(), out_dir / "dataset.npz")
         controller = trainer.controller
         model_kwargs["energy_scale"] = controller.model.energy_scale
         ablations = _ablations(cfg, env_name, env_kwargs, controller, trainer, untrained, test_env)
@@ -216,7 +220,7 @@ def _alpha(cfg: DictConfig):
     return _plain(cfg.env.paper.controller.alpha) if cfg.protocol == "paper" else _plain(cfg.controller.alpha)
 
 
-def _workspace(env_name: str, train: str, cfg: DictConfig, members: int = 16, times: int = 32) -> torch.Tensor:
+def _workspace(env_name: str, train: str, members: int = 16, times: int = 32) -> torch.Tensor:
     """Configurations of the training reference (a family draws ``members``): the states a rule may average over."""
     ref = reference(env_name, train, batch_size=(members,))
     t = torch.linspace(0, ref.duration, times, dtype=torch.float64)
@@ -262,7 +266,12 @@ def _llearn(cfg, out_dir, env_name, env_kwargs, roles, test_env, logger, manual,
     frames = iterations * per_batch
     # the rule sizes the gains at the configurations the training references visit (the workspace the controller is
     # asked to track in), with the learned inertia there
-    rule = None if manual else partial(lyapunov_gains, q=_workspace(env_name, roles["train"], cfg),
+    recorder = None
+    if cfg.get("save_dataset", False):  # every plant step of the run, in the dataset format of docs/data.md
+        recorder = DatasetRecorder(test_env.control_dt, system=true_model(env_name, **env_kwargs),
+                                   coordinate_names=test_env.coordinate_names, angular=angular_coordinates(env_name),
+                                   metadata={"env": env_name, "algo": cfg.algo.name, "seed": int(cfg.seed)})
+    rule = None if manual else partial(lyapunov_gains, q=_workspace(env_name, roles["train"]),
                                        control_dt=test_env.control_dt, **gain_settings)
     initial = manual or rule(model)
     controller = make_controller(model, test_env, **initial, alpha=_alpha(cfg))
@@ -297,11 +306,11 @@ def _llearn(cfg, out_dir, env_name, env_kwargs, roles, test_env, logger, manual,
         updates_per_iteration=per_round, e_min=algo.e_min, grad_clip=algo.optim.grad_clip,
         logger=logger, progress=cfg.progress, noise=noise, on_iteration=_checkpointer(cfg, out_dir),
         select_by=algo.select_by, store_validation=not paper, gain_rule=rule, identification=excitation,
-        calibrate=bool(identification) and auto_inertia,
+        calibrate=bool(identification) and auto_inertia, transition_sink=None if recorder is None else recorder.add,
     )
     if state is not None:
         trainer.load_state_dict(state)
-    return trainer, model_kwargs
+    return trainer, model_kwargs, [validation_env] + ([excite_env] if identification else []), recorder
 
 
 def _modelfree(cfg, env_name, env_kwargs, roles, test_env, manual, gain_settings):

@@ -11,7 +11,7 @@ import torch
 from _cli import run_in_process
 
 from llearn_torchrl import TrajectoryStack, evaluate_suite, load_controller
-from llearn_torchrl.envs import Arm2DOFEnv
+from llearn_torchrl.envs import Arm2DOFEnv, TwoLinkArm
 from llearn_torchrl.envs.registry import make_env, reference
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -194,15 +194,38 @@ def test_multirun_sweep_with_the_joblib_launcher(tmp_path):
     assert [r["seed"] for r in results] == [0, 1] and all(r["algo"] == "oracle" for r in results)
 
 
-def test_training_improves_tracking_on_references_it_never_saw(tmp_path):
+def test_training_improves_tracking_and_its_log_round_trips_through_the_fit(tmp_path):
     """The real trainer on the shipped arm, seeded and small (2,000 plant steps, 300 updates): on two test references
     that neither training nor selection saw, the learned model tracks at least 20x better than the same DeLaN at its
-    initial weights and 2x better than no model, with the same gains (measured here: about 250x and 3.5-12x)."""
+    initial weights and 2x better than no model, with the same gains (measured here: about 250x and 3.5-12x).
+
+    The run's log (``save_dataset=true``: every plant step in the format of docs/data.md) then goes through the
+    offline fit and drives a controller with the rule's gains: logs -> fit -> controller, end to end. Measured here
+    on the chirp: 2.6x the same-gains oracle and 9x better than no model, from 1,600 logged training samples."""
+    from llearn_torchrl.data import load_dataset
+    from llearn_torchrl.evaluation import evaluate_controllers
+    from llearn_torchrl.fit import _workspace, fit_model, load_fitted_controller, save_model
+    from llearn_torchrl.models import ModelFree
+    from llearn_torchrl.trainers.factories import make_controller
+
     _run(tmp_path, "+env=arm2dof", "collector.total_frames=2000", "collector.iterations=2",
          "algo.updates_per_iteration=150", "env.test_trajectories=[quintic,chirp]", "algo.ablations=[untrained,modelfree]",
-         "logger=none", "plot=false", "progress=false")
+         "save_dataset=true", "logger=none", "plot=false", "progress=false")
     result = json.loads((tmp_path / "eval.json").read_text())
     for name in ("quintic", "chirp"):
         learned = result["test"][name]["rmse"]
         assert 20 * learned < result["ablations"]["untrained"][name]["rmse"], result
         assert 2 * learned < result["ablations"]["modelfree"][name]["rmse"], result
+
+    log = load_dataset(tmp_path / "dataset.npz")
+    assert len(log) == result["samples"] == 2000 and log.has_ground_truth
+    fit = fit_model(log, updates=600, progress=False)
+    assert fit.metrics["torque_mse"] * 10 < fit.metrics["untrained_torque_mse"]
+    save_model(tmp_path / "model.pt", fit.model, fit.model_kwargs, extra={"workspace": _workspace(fit.train)})
+    env = make_env("arm2dof", TrajectoryStack([reference("arm2dof", "chirp")] * 3), batch_size=3)
+    fitted, _ = load_fitted_controller(tmp_path / "model.pt", env)
+    gains = {k: v for k, v in fitted.gains().items() if k in ("Lambda", "H", "A", "alpha")}
+    rows = {"fitted": fitted, "oracle": make_controller(TwoLinkArm(), env, **gains),
+            "none": make_controller(ModelFree(2), env, **gains)}
+    scores = {k: v.metrics["chirp"]["rmse"] for k, v in evaluate_controllers(env, rows, ["chirp"]).items()}
+    assert scores["fitted"] < 4 * scores["oracle"] and 3 * scores["fitted"] < scores["none"], scores

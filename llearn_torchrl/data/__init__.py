@@ -6,8 +6,10 @@ from llearn_torchrl.data.dataset import (
     FORMAT_VERSION,
     GROUND_TRUTH_FIELDS,
     REQUIRED_FIELDS,
+    DatasetRecorder,
     RobotDataset,
     arm_dataset,
+    concatenate_datasets,
     dataset_from_rollout,
     estimate_derivatives,
     load_dataset,
@@ -17,6 +19,7 @@ from llearn_torchrl.data.dataset import (
 )
 
 __all__ = [
-    "FORMAT_VERSION", "GROUND_TRUTH_FIELDS", "REQUIRED_FIELDS", "RobotDataset", "arm_dataset", "dataset_from_rollout",
+    "DatasetRecorder", "FORMAT_VERSION", "GROUND_TRUTH_FIELDS", "REQUIRED_FIELDS", "RobotDataset", "arm_dataset",
+    "concatenate_datasets", "dataset_from_rollout",
     "estimate_derivatives", "load_dataset", "save_dataset", "split_episodes", "time_steps",
 ]

@@ -643,6 +643,59 @@ def dataset_from_rollout(rollout: TensorDictBase, control_dt: float, *, system: 
                         qddot=None if qddot is None else qddot.numpy(), **truth, metadata={**meta, **(metadata or {})})
 
 
+def concatenate_datasets(datasets: Sequence[RobotDataset], *, metadata: dict | None = None) -> RobotDataset:
+    """One dataset of several with disjoint episode ids (e.g. the pieces :class:`DatasetRecorder` collected).
+
+    Fields present in every part are kept; a field missing from any part is dropped (``qddot`` of a PyBullet
+    rollout, say). Metadata: the first part's, updated with ``metadata``.
+
+    Examples:
+        >>> import numpy as np
+        >>> a = RobotDataset(episode=np.zeros(2, int), t=np.array([0.0, 0.1]), q=np.zeros((2, 1)), tau=np.ones((2, 1)))
+        >>> b = RobotDataset(episode=np.ones(3, int), t=np.array([0.0, 0.1, 0.2]), q=np.zeros((3, 1)), tau=np.ones((3, 1)))
+        >>> concatenate_datasets([a, b]).episode_ids.tolist()
+        [0, 1]
+    """
+    if not datasets:
+        raise ValueError("concatenate_datasets: expected at least one dataset.")
+    ids = [set(d.episode_ids.tolist()) for d in datasets]
+    if sum(len(i) for i in ids) != len(set().union(*ids)):
+        raise ValueError("concatenate_datasets: the datasets share episode ids; give each part its own.")
+    fields = {}
+    for name in ("episode", "t", *_VECTOR_FIELDS, "mass_matrix"):
+        parts = [getattr(d, name) for d in datasets]
+        if all(part is not None for part in parts):
+            fields[name] = np.concatenate(parts)
+    return RobotDataset(**fields, metadata={**datasets[0].metadata, **(metadata or {})})
+
+
+class DatasetRecorder:
+    """Collects env transitions batch by batch and turns them into one :class:`RobotDataset` (``save_dataset``).
+
+    Each :meth:`add` converts a ``[*B, T]`` batch with :func:`dataset_from_rollout` (new episode ids; an episode a
+    collector split over two batches becomes two episodes, each with its own times).
+
+    Examples:
+        >>> from llearn_torchrl.envs import Arm2DOFEnv, TwoLinkArm
+        >>> env = Arm2DOFEnv("quintic", batch_size=2)
+        >>> recorder = DatasetRecorder(env.control_dt, system=TwoLinkArm())
+        >>> recorder.add(env.rollout(4)); recorder.add(env.rollout(3))
+        >>> data = recorder.dataset()
+        >>> len(data), data.episode_ids.tolist()
+        (14, [0, 1, 2, 3])
+    """
+
+    def __init__(self, control_dt: float, **kwargs) -> None:
+        self.control_dt, self.kwargs, self.parts = float(control_dt), kwargs, []
+
+    def add(self, rollout: TensorDictBase) -> None:
+        first = int(self.parts[-1].episode.max()) + 1 if self.parts else 0
+        self.parts.append(dataset_from_rollout(rollout, self.control_dt, first_episode=first, **self.kwargs))
+
+    def dataset(self) -> RobotDataset:
+        return concatenate_datasets(self.parts)
+
+
 def arm_dataset(episodes: int = 20, samples: int = 150, *, log_dt: float = 1 / 48, substeps: int = 10, seed: int = 0,
                 amplitude: float = 1.0, max_frequency: float = 0.6, torque_noise: float = 3.0,
                 symmetric_force: bool = True, ground_truth: bool = True) -> RobotDataset:

@@ -22,15 +22,16 @@ def excite(env: TrackingEnvBase, steps: int, sigma, *, generator: torch.Generato
     the starts over its workspace): short bursts keep the plant near where it started, where a constant-inertia
     fit (:func:`estimate_scales`) describes it, and away from tumbling.
 
-    Returns the transitions as a flat TensorDict with the keys of a collector's batch (``q``, ``qdot``, ``action``
-    and ``("next", ...)``: ``q``, ``qdot``, ``u_applied``, ``terminated``, ...). ``steps`` must be a multiple of the
-    env's number of systems.
+    Returns the transitions as a ``[systems, steps / systems]`` TensorDict with the keys of a collector's batch
+    (``q``, ``qdot``, ``time``, ``action`` and ``("next", ...)``: ``q``, ``qdot``, ``u_applied``, ``terminated``,
+    ``done`` (set where a burst or an episode ended), ...). ``steps`` must be a multiple of the env's number of
+    systems.
 
     Examples:
         >>> from llearn_torchrl.envs import Arm2DOFEnv
         >>> data = excite(Arm2DOFEnv("sine", batch_size=4), 96, sigma=4.5)
         >>> data.shape, bool(data["action"].abs().max() <= 30)
-        (torch.Size([96]), True)
+        (torch.Size([4, 24]), True)
     """
     base = getattr(env, "base_env", env)
     systems = max(base.batch_size.numel(), 1)
@@ -46,16 +47,16 @@ def excite(env: TrackingEnvBase, steps: int, sigma, *, generator: torch.Generato
         u = sigma * torch.randn(obs["q"].shape, generator=generator, dtype=base.dtype)
         u = torch.maximum(torch.minimum(u, base.action_high), base.action_low)
         extra, terminated, truncated = base.advance(u)
-        rows.append({**obs, "action": u})
-        nexts.append({**base.measure(), **extra, "terminated": terminated, "truncated": truncated})
-        done = (terminated | truncated).reshape(base.batch_size)
+        done = terminated | truncated
         if (k + 1) % episode_steps == 0:
             done = torch.ones_like(done)
+        rows.append({**obs, "action": u})
+        nexts.append({**base.measure(), **extra, "terminated": terminated, "truncated": truncated, "done": done})
         if done.any():
-            base.reset_systems(done)
+            base.reset_systems(done.reshape(base.batch_size))
     stack = lambda items: {k: torch.stack([r[k] for r in items], -2) for k in items[0]}  # noqa: E731
     data = TensorDict({**stack(rows), "next": stack(nexts)}, batch_size=(*base.batch_size, steps // systems))
-    return data.reshape(-1)
+    return data.reshape(systems, steps // systems)
 
 
 @torch.no_grad()

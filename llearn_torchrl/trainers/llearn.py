@@ -91,6 +91,9 @@ class LLearningTrainer:
             :func:`~llearn_torchrl.trainers.excite`), run once before iteration 1.
         calibrate: set ``model.energy_scale`` and the loss's ``force_scale`` from the identification data
             (:func:`~llearn_torchrl.trainers.estimate_scales`).
+        transition_sink: called with every batch of plant transitions, time along the last dimension: the
+            identification's, each collection's and each validation reference's (e.g.
+            :class:`~llearn_torchrl.data.DatasetRecorder`'s ``add``, to log the run in the dataset format).
 
     A run interrupted between iterations continues from :meth:`state_dict`: build the same components with a
     collector for the remaining frames, call :meth:`load_state_dict`, then :meth:`train`.
@@ -136,6 +139,7 @@ class LLearningTrainer:
         gain_rule: Callable[[torch.nn.Module], dict] | None = None,
         identification: Callable[[], TensorDictBase] | None = None,
         calibrate: bool = False,
+        transition_sink: Callable[[TensorDictBase], None] | None = None,
     ) -> None:
         if updates_per_iteration < 0:
             raise ValueError(f"updates_per_iteration: expected >= 0, got {updates_per_iteration}.")
@@ -149,6 +153,7 @@ class LLearningTrainer:
         self.logger, self.progress, self.on_iteration, self.noise = logger, progress, on_iteration, noise
         self.lr_scheduler, self.select_by, self.store_validation = lr_scheduler, select_by, bool(store_validation)
         self.gain_rule, self.identification, self.calibrate = gain_rule, identification, bool(calibrate)
+        self.transition_sink = transition_sink
         self.timer = Timer()
         self.iteration = 0
         self.collected = 0
@@ -252,6 +257,8 @@ class LLearningTrainer:
         """The identification phase: excite, store, calibrate the scales, one round of updates (and gains)."""
         with self.timer("collect"):
             data = self.identification()
+        self._sink(data)
+        data = data.reshape(-1)
         self.identification_steps += data.numel()
         self.diverged_transitions += self._store(data)
         if self.calibrate:
@@ -265,9 +272,16 @@ class LLearningTrainer:
             if self.collector is not None:
                 self.collector.update_policy_weights_()
 
+    def _sink(self, data: TensorDictBase) -> None:
+        if self.transition_sink is not None:
+            self.transition_sink(data)
+
     def _validate(self) -> SuiteResult:
         result = evaluate_suite(self.validation_env, self.controller)
         self.validation_steps += result.plant_steps
+        for i, steps in enumerate(m["steps"] for m in result.metrics.values()):
+            if steps:
+                self._sink(result.rollout[i : i + 1, :steps])
         if self.store_validation:
             self._store(result.transitions())
         return result
@@ -289,6 +303,7 @@ class LLearningTrainer:
                 break
             self.iteration += 1
             self.collected += data.numel()
+            self._sink(data)
             if self.noise is not None:  # worker processes share this counter: make it exact at each batch boundary
                 self.noise.frames.fill_(self.collected)
             diverged = self._store(data)
