@@ -59,7 +59,7 @@ def run(samples: list[int], updates: list[int], hessian_updates: list[int], sour
         # the same model on the simulator's qdot and qddot of the test episodes: the model's own error, without the
         # error the estimate puts into the test inputs (torque_mse is what a log without qddot can measure)
         exact = evaluate_model(result.model, data.select_episodes(test_ids))["torque_mse"]
-        rows.append({"method": method, "qddot": SOURCES[source], "source": source, **{
+        rows.append({"method": method, "qddot": SOURCES[source], "source": source, "requested_samples": n, **{
             k: m[k] for k in ("train_samples", "test_samples", "updates", "torque_mse", "inertial_mse", "coriolis_mse",
                               "gravity_mse", "mass_matrix_mse", "untrained_torque_mse", "wall_s")},
             "torque_mse_exact_inputs": exact})
@@ -87,8 +87,10 @@ def bars(rows: list[dict]) -> list[str]:
     structured = [r for r in rows if r["method"] == "structured"]
     if not structured:
         return out
-    n, u = max(r["train_samples"] for r in structured), max(r["updates"] for r in structured)
-    top = {r["source"]: r for r in structured if r["train_samples"] == n and r["updates"] == u}
+    # the same training episodes (trimming estimated derivatives drops a few samples of each)
+    size = lambda r: r.get("requested_samples", r["train_samples"])  # noqa: E731
+    n, u = max(size(r) for r in structured), max(r["updates"] for r in structured)
+    top = {r["source"]: r for r in structured if size(r) == n and r["updates"] == u}
     if "given" in top:
         wall = top["given"]["wall_s"]
         out.append(f"- {u} structured updates on {n} training samples (20-episode log): {wall:.1f} s "
@@ -115,8 +117,14 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (the issue's bar: 1)")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows to this JSON file")
     parser.add_argument("--round-trip", action="store_true", help="logs -> fit -> controller on the arm instead")
+    parser.add_argument("--render-only", action="store_true", help="rewrite the section from benchmarks/results/fit.json")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="round trip: training seeds")
     args = parser.parse_args()
+    if args.render_only:  # the section again from the recorded rows (benchmarks/results/fit.json), no fit run
+        recorded = json.loads((Path(__file__).parent / "results" / "fit.json").read_text())
+        recorded["rows"] = [{**r, "requested_samples": r.get("requested_samples", _requested(r))} for r in recorded["rows"]]
+        return _write(recorded["rows"], recorded["command"], recorded["date"], recorded["machine"], args.seed,
+                      recorded.get("total_s"), args.json)
     if args.round_trip:
         torch.set_num_threads(args.threads)
         return round_trip([0] if args.quick else args.seeds,
@@ -126,16 +134,26 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     start = time.perf_counter()
     rows = run(args.samples, args.updates, args.hessian_updates, ["given", "qdot", "q"], args.q_only_updates, args.seed)
+    _write(rows, command(), stamp(), machine(), args.seed, time.perf_counter() - start, args.json)
+
+
+def _requested(row: dict) -> int:
+    """The training-set size a row asked for (rows recorded before trimming kept that field implicit)."""
+    return min((600, 1200, 2400), key=lambda n: abs(n - row["train_samples"]))
+
+
+def _write(rows, cmd, date, where, seed, total, json_path) -> None:
     text = "\n".join([
         "## Offline DeLaN fit on the 2-DOF arm (issue 10)", "",
-        f"Command: `{command()}` — {stamp()} — {machine()}.",
-        f"Test set: 4 held-out episodes (600 samples); batch 512, Adam lr 3e-3, warm-up + cosine, seed {args.seed}.", "",
-        table(rows), "", *bars(rows), "", f"(total {time.perf_counter() - start:.0f} s)"])
+        f"Command: `{cmd}` — {date} — {where}.",
+        f"Test set: 4 held-out episodes (600 samples, fewer where estimated derivatives are trimmed); batch 512, Adam "
+        f"lr 3e-3, warm-up + cosine, seed {seed}.", "",
+        table(rows), "", *bars(rows), "", f"(total {total:.0f} s)" if total else ""])
     print(text)
-    data = {"command": command(), "machine": machine(), "date": stamp(), "rows": rows}
+    data = {"command": cmd, "machine": where, "date": date, "rows": rows, "total_s": total}
     write_section("fit", text, data)
-    if args.json:
-        args.json.write_text(json.dumps(data, indent=2))
+    if json_path:
+        json_path.write_text(json.dumps(data, indent=2))
 
 
 def round_trip(seeds: list[int], extra: list[str]) -> None:

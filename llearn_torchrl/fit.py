@@ -56,7 +56,7 @@ class FitResult:
 
 # ------------------------------------------------------------------ data
 def prepare_accelerations(dataset: RobotDataset, acceleration: str = "auto", *, window: int = 9, polyorder: int = 4,
-                          smooth_velocities: bool = False, time_tolerance: float = 0.01) -> RobotDataset:
+                          smooth_velocities: bool = False, time_tolerance: float = 0.01, trim: bool = False) -> RobotDataset:
     """The dataset with the ``qdot`` and ``qddot`` the fit trains on.
 
     ``acceleration="given"`` uses the logged ``qddot`` (an error if absent), ``"estimated"`` always runs
@@ -78,7 +78,7 @@ def prepare_accelerations(dataset: RobotDataset, acceleration: str = "auto", *, 
     if acceleration == "given" or (acceleration == "auto" and given):
         return dataset
     return estimate_derivatives(dataset, window=window, polyorder=polyorder, smooth_velocities=smooth_velocities,
-                                time_tolerance=time_tolerance)
+                                time_tolerance=time_tolerance, trim=trim)
 
 
 def estimate_scales(dataset: RobotDataset, angular: Sequence[bool] | None = None) -> dict:
@@ -164,6 +164,7 @@ def fit_model(
     polyorder: int = 4,
     smooth_velocities: bool = False,
     time_tolerance: float = 0.01,
+    trim: bool = True,
     hidden_sizes: Sequence[int] = (64, 64),
     activation: str = "tanh",
     angular: bool | Sequence[bool] | None = None,
@@ -194,8 +195,9 @@ def fit_model(
         updates, batch_size: number of Adam steps and samples per step.
         method: ``"structured"`` or ``"hessian"`` (the two derivative paths of DeLaN; same value, different cost).
         loss_function: ``"l2"`` (eq. 12) or ``"mse"``.
-        acceleration, window, polyorder, smooth_velocities, time_tolerance: where ``qddot`` comes from
-            (:func:`prepare_accelerations`).
+        acceleration, window, polyorder, smooth_velocities, time_tolerance, trim: where ``qddot`` comes from
+            (:func:`prepare_accelerations`); with estimated derivatives ``trim`` drops each episode's first and last
+            ``window // 2`` samples, whose off-centre estimates are the worst, from training and test alike.
         hidden_sizes, activation, epsilon, diagonal_shift, diagonal_min: the model (:func:`make_model`).
         angular: which coordinates are angles; ``None`` takes ``metadata["angular"]`` or else all ``True``.
         energy_scale, force_scale: ``None`` estimates them from the training episodes (:func:`estimate_scales`).
@@ -222,7 +224,7 @@ def fit_model(
         raise ValueError(f"fit: log_every must be >= 0, got {log_every}.")
     torch.manual_seed(seed)
     data = prepare_accelerations(dataset, acceleration, window=window, polyorder=polyorder,
-                                 smooth_velocities=smooth_velocities, time_tolerance=time_tolerance)
+                                 smooth_velocities=smooth_velocities, time_tolerance=time_tolerance, trim=trim)
     train, test = split_episodes(data, test_episodes=test_episodes, test_fraction=test_fraction, seed=seed)
 
     n = data.n_dof

@@ -29,7 +29,8 @@ from omegaconf import DictConfig, OmegaConf
 from llearn_torchrl.baselines import BASELINES
 from llearn_torchrl.checkpoint import controller_state, save_atomic
 from llearn_torchrl.data import DatasetRecorder, save_dataset
-from llearn_torchrl.envs.registry import ENVS, angular_coordinates, make_env, reference, true_model
+from llearn_torchrl.envs.registry import ENVS, make_task
+from llearn_torchrl.envs.task import TrackingTask
 from llearn_torchrl.envs.trajectories import TrajectoryStack
 from llearn_torchrl.evaluation import evaluate_controllers, evaluate_tracking
 from llearn_torchrl.models import InverseDynamicsMLP, ModelFree
@@ -58,13 +59,35 @@ def _plain(node):
     return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
 
 
-def _roles(cfg: DictConfig) -> dict:
-    """The reference names of each role; under ``protocol=paper`` all three are ``env.trajectory``."""
+def _task(cfg: DictConfig) -> TrackingTask:
+    """The system: ``env.task`` instantiated by Hydra (its ``_target_``: a :class:`TrackingTask` of the package's or
+    the user's), or the shipped one named ``env.name`` with ``env.kwargs``."""
+    if cfg.env.get("task") is not None:
+        from hydra.utils import instantiate
+
+        task = instantiate(cfg.env.task, _convert_="all")
+    else:
+        task = make_task(cfg.env.name, _plain(cfg.env.get("kwargs")) or {})
+    if not isinstance(task, TrackingTask):
+        raise ValueError(f"env.task: expected a llearn_torchrl.envs.TrackingTask, got {type(task).__name__}.")
+    return task
+
+
+def _roles(cfg: DictConfig, task: TrackingTask) -> dict:
+    """The reference names of each role (the task's defaults where the config names none); under
+    ``protocol=paper`` all three are ``env.trajectory``. Every name is checked against the task's references."""
     env = cfg.env
     if cfg.protocol == "paper":
-        return {"train": env.trajectory, "validation": [env.trajectory], "test": [env.trajectory]}
-    roles = {"train": env.train_trajectory, "validation": list(_listed(env.validation_trajectory)),
-             "test": list(_listed(env.test_trajectories))}
+        roles = {"train": env.trajectory, "validation": [env.trajectory], "test": [env.trajectory]}
+    else:
+        pick = lambda key, default: default if env.get(key) is None else env.get(key)  # noqa: E731
+        roles = {"train": pick("train_trajectory", task.protocol.get("train")),
+                 "validation": list(_listed(pick("validation_trajectory", task.protocol.get("validation", [])))),
+                 "test": list(_listed(pick("test_trajectories", task.protocol.get("test", []))))}
+    for name in [roles["train"], *roles["validation"], *roles["test"]]:
+        task.check(name)
+    if cfg.protocol == "paper":
+        return roles
     if not roles["test"]:
         raise ValueError("env.test_trajectories: expected at least one test reference.")
     shared = ({roles["train"]} | set(roles["validation"])) & set(roles["test"])
@@ -82,13 +105,12 @@ def _listed(value) -> list:
     return [value] if isinstance(value, str) else list(value)
 
 
-def _suite(name: str, refs: list[str]) -> TrajectoryStack:
-    return TrajectoryStack({r: reference(name, r) for r in refs})
+def _suite(task: TrackingTask, refs: list[str]) -> TrajectoryStack:
+    return TrajectoryStack({r: task.reference(r) for r in refs})
 
 
-def _eval_kwargs(env_kwargs: dict) -> dict:
-    """The scoring envs have no tracking-error bound: a system that loses track is scored on what it does."""
-    return {**env_kwargs, "max_tracking_error": None}
+# The scoring envs have no tracking-error bound: a system that loses track is scored on what it does.
+SCORING = {"max_tracking_error": None}
 
 
 def _budget(cfg: DictConfig, systems: int, identification: int, validation: int) -> tuple[int, int]:
@@ -118,29 +140,33 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     if cfg.protocol not in PROTOCOLS:
         raise ValueError(f"protocol: expected one of {PROTOCOLS}, got {cfg.protocol!r}.")
     env_name = cfg.env.name
-    env_kwargs = _plain(cfg.env.kwargs) or {}
+    env_kwargs = _plain(cfg.env.get("kwargs")) or {}
     logger = make_logger(cfg.logger.type, out_dir, f"{env_name}-{cfg.algo.name}",
                          **{k: v for k, v in _plain(cfg.logger).items() if k != "type"})
     if cfg.algo.name in BASELINES:
+        if cfg.env.name not in ENVS or cfg.env.name in ("planar", "iiwa"):
+            raise ValueError(f"algo={cfg.algo.name}: the baselines run on the paper's systems (arm2dof, crazyflie) "
+                             f"only so far, not on env {cfg.env.name!r} (issue 9 brings them to every task).")
         return _run_baseline(cfg, out_dir, logger, started)
-    roles = _roles(cfg)
+    task = _task(cfg)
+    roles = _roles(cfg, task)
     paper = cfg.protocol == "paper"
     # one system on the first test reference: the plant's limits, control period and coordinates for the factories
-    test_env = make_env(env_name, roles["test"][0], batch_size=(), **_eval_kwargs(env_kwargs))
+    test_env = task.env(roles["test"][0], **SCORING)
     gain_settings = _plain(cfg.algo.gains) if "gains" in cfg.algo else {}
     manual = _manual_gains(cfg)
     model_kwargs, summary, trainer = None, {"samples": 0, "train_time_s": 0.0}, None
     ablations: dict = {}
     if cfg.algo.name == "oracle":
-        plant = true_model(env_name, **env_kwargs)
-        gains = manual or lyapunov_gains(plant, _workspace(env_name, roles["train"]), test_env.control_dt,
+        plant = task.true_model()
+        gains = manual or lyapunov_gains(plant, _workspace(task, roles["train"]), test_env.control_dt,
                                          **gain_settings)
         controller = make_controller(plant, test_env, **gains, alpha=_alpha(cfg))
     elif cfg.algo.name == "modelfree":
-        controller, summary = _modelfree(cfg, env_name, env_kwargs, roles, test_env, manual, gain_settings)
+        controller, summary = _modelfree(cfg, task, roles, test_env, manual, gain_settings)
     elif cfg.algo.name == "llearn":
-        trainer, model_kwargs, opened, recorder = _llearn(cfg, out_dir, env_name, env_kwargs, roles, test_env, logger,
-                                                          manual, gain_settings, paper)
+        trainer, model_kwargs, opened, recorder = _llearn(cfg, out_dir, task, roles, test_env, logger, manual,
+                                                          gain_settings, paper)
         untrained = copy.deepcopy(trainer.controller.model.state_dict())
         summary = trainer.train()
         for env in opened:  # the validation and identification envs (PyBullet clients on the drone)
@@ -149,15 +175,14 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
             save_dataset(recorder.dataset(), out_dir / "dataset.npz")
         controller = trainer.controller
         model_kwargs["energy_scale"] = controller.model.energy_scale
-        ablations = _ablations(cfg, env_name, env_kwargs, controller, trainer, untrained, test_env)
+        ablations = _ablations(cfg, task, controller, trainer, untrained, test_env)
     else:
         raise ValueError(f"Unknown algo {cfg.algo.name!r}: expected llearn, oracle, modelfree or one of {sorted(BASELINES)}.")
     scales = summary.get("scales")
     # every row's controller on the test references at once: one batched env, copies of the suite side by side
     rows = {cfg.algo.name: controller, **{label: ablation.pop("controller") for label, ablation in ablations.items()}}
-    references = [reference(env_name, name) for name in roles["test"]]
-    scoring_env = make_env(env_name, TrajectoryStack(references * len(rows)), batch_size=len(references) * len(rows),
-                           **_eval_kwargs(env_kwargs))
+    references = [task.reference(name) for name in roles["test"]]
+    scoring_env = task.env(TrajectoryStack(references * len(rows)), batch_size=len(references) * len(rows), **SCORING)
     scoring_env.set_seed(cfg.seed)
     results = evaluate_controllers(scoring_env, rows, roles["test"])
     scoring_env.close()
@@ -181,7 +206,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     if "mlp" in ablations:
         result["mlp_parameters"] = ablations["mlp"]["parameters"]
     _save_rollout(test, roles["test"], out_dir)
-    report = stability_report(controller, test.rollout, valid=test.valid, true_model=true_model(env_name, **env_kwargs),
+    report = stability_report(controller, test.rollout, valid=test.valid, true_model=task.true_model(),
                               observation_noise=tuple(env_kwargs.get("observation_noise", (0.0, 0.0))))
     (out_dir / "stability.json").write_text(json.dumps(report, indent=2))
     save_atomic(controller_state(controller, env=env_name, trajectory=result["trajectory"], algo=cfg.algo.name,
@@ -220,9 +245,9 @@ def _alpha(cfg: DictConfig):
     return _plain(cfg.env.paper.controller.alpha) if cfg.protocol == "paper" else _plain(cfg.controller.alpha)
 
 
-def _workspace(env_name: str, train: str, members: int = 16, times: int = 32) -> torch.Tensor:
+def _workspace(task: TrackingTask, train: str, members: int = 16, times: int = 32) -> torch.Tensor:
     """Configurations of the training reference (a family draws ``members``): the states a rule may average over."""
-    ref = reference(env_name, train, batch_size=(members,))
+    ref = task.reference(train, batch_size=(members,))
     t = torch.linspace(0, ref.duration, times, dtype=torch.float64)
     shape = (*ref.batch_shape, 1)
     q = torch.stack([ref(ti.expand(shape).clone())[0] for ti in t], -2) if ref.batch_shape else ref(t.unsqueeze(-1))[0]
@@ -245,21 +270,20 @@ def _identification_steps(cfg: DictConfig, systems: int) -> int:
     return max(steps, systems) if float(cfg.algo.identification_fraction) > 0 else 0
 
 
-def _llearn(cfg, out_dir, env_name, env_kwargs, roles, test_env, logger, manual, gain_settings, paper):
+def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, paper):
     algo = cfg.algo
-    auto_inertia = not paper and cfg.env.inertia_scale is None
+    auto_inertia = not paper and cfg.env.get("inertia_scale") is None
     inertia = cfg.env.paper.inertia_scale if paper else (1.0 if auto_inertia else cfg.env.inertia_scale)
-    force = cfg.env.paper.force_scale if paper else cfg.env.force_scale
-    model_kwargs = {**_plain(algo.model), "angular": list(angular_coordinates(env_name)), "energy_scale": float(inertia)}
+    force = cfg.env.paper.force_scale if paper else cfg.env.get("force_scale")
+    model_kwargs = {**_plain(algo.model), "angular": list(task.angular), "energy_scale": float(inertia)}
     model = make_model(test_env.n_dof, **model_kwargs)
-    workers, systems = int(cfg.env.get("num_workers", 1)), int(cfg.env.num_envs)
+    workers, systems = int(cfg.env.get("num_workers", 1)), int(cfg.env.get("num_envs", 8))
     if workers < 1 or systems % workers:
         raise ValueError(f"env.num_envs ({systems}) must be a positive multiple of env.num_workers ({workers}).")
-    collect_kwargs = {**env_kwargs}
+    collect_kwargs = {}
     if not paper and cfg.env.get("collection_max_tracking_error") is not None:
         collect_kwargs["max_tracking_error"] = float(cfg.env.collection_max_tracking_error)
-    validation_env = make_env(env_name, _suite(env_name, roles["validation"]), batch_size=len(roles["validation"]),
-                              **_eval_kwargs(env_kwargs))
+    validation_env = task.env(_suite(task, roles["validation"]), batch_size=len(roles["validation"]), **SCORING)
     validation_env.set_seed(cfg.seed + 1)
     identification = _identification_steps(cfg, systems) if auto_inertia or force is None else 0
     iterations, per_batch = _budget(cfg, systems, identification, int(validation_env.horizons.sum()))
@@ -268,14 +292,14 @@ def _llearn(cfg, out_dir, env_name, env_kwargs, roles, test_env, logger, manual,
     # asked to track in), with the learned inertia there
     recorder = None
     if cfg.get("save_dataset", False):  # every plant step of the run, in the dataset format of docs/data.md
-        recorder = DatasetRecorder(test_env.control_dt, system=true_model(env_name, **env_kwargs),
-                                   coordinate_names=test_env.coordinate_names, angular=angular_coordinates(env_name),
-                                   metadata={"env": env_name, "algo": cfg.algo.name, "seed": int(cfg.seed)})
-    rule = None if manual else partial(lyapunov_gains, q=_workspace(env_name, roles["train"]),
+        recorder = DatasetRecorder(test_env.control_dt, system=task.true_model(),
+                                   coordinate_names=test_env.coordinate_names, angular=task.angular,
+                                   metadata={"env": task.name, "algo": cfg.algo.name, "seed": int(cfg.seed)})
+    rule = None if manual else partial(lyapunov_gains, q=_workspace(task, roles["train"]),
                                        control_dt=test_env.control_dt, **gain_settings)
     initial = manual or rule(model)
     controller = make_controller(model, test_env, **initial, alpha=_alpha(cfg))
-    build = partial(_wrapped_env, controller, env_name, roles["train"], systems // workers, collect_kwargs)
+    build = partial(_wrapped_env, controller, task, roles["train"], systems // workers, collect_kwargs)
     noise = make_noise(test_env, sigma_init=_noise_sigma(cfg, test_env), total_frames=frames, frames_per_batch=per_batch)
     state = _resume_state(cfg, out_dir)
     done = 0 if state is None else state["collected"]
@@ -291,7 +315,7 @@ def _llearn(cfg, out_dir, env_name, env_kwargs, roles, test_env, logger, manual,
     loss.set_keys(action=("next", "u_applied"))
     excitation = None
     if identification:
-        excite_env = make_env(env_name, roles["train"], batch_size=systems, **collect_kwargs)
+        excite_env = task.env(roles["train"], batch_size=systems, **collect_kwargs)
         excite_env.set_seed(cfg.seed + 2)
         generator = torch.Generator().manual_seed(int(cfg.seed) + 3)
         excitation = partial(excite, excite_env, identification, _noise_sigma(cfg, test_env), generator=generator)
@@ -313,22 +337,23 @@ def _llearn(cfg, out_dir, env_name, env_kwargs, roles, test_env, logger, manual,
     return trainer, model_kwargs, [validation_env] + ([excite_env] if identification else []), recorder
 
 
-def _modelfree(cfg, env_name, env_kwargs, roles, test_env, manual, gain_settings):
+def _modelfree(cfg, task, roles, test_env, manual, gain_settings):
     """``algo=modelfree``: the same law with no model; its gains from an identified constant diagonal inertia."""
     n = test_env.n_dof
     summary = {"samples": 0, "train_time_s": 0.0}
     if manual is None:
-        systems = int(cfg.env.num_envs)
+        systems = int(cfg.env.get("num_envs", 8))
         steps = max(_identification_steps(cfg, systems), systems)
-        env = make_env(env_name, roles["train"], batch_size=systems, **env_kwargs)
+        env = task.env(roles["train"], batch_size=systems)
         env.set_seed(cfg.seed + 2)
         started = time.perf_counter()
         data = excite(env, steps, _noise_sigma(cfg, test_env), generator=torch.Generator().manual_seed(int(cfg.seed) + 3))
         env.close()
+        data = data.reshape(-1)
         keep = ~data["next", "terminated"].reshape(-1)
         probe = DeLaNLoss(ModelFree(n), control_dt=test_env.control_dt)
         probe.set_keys(action=("next", "u_applied"))
-        scales = estimate_scales(*probe.samples(data[keep]), angular_coordinates(env_name))
+        scales = estimate_scales(*probe.samples(data[keep]), task.angular)
         manual = lyapunov_gains(_ConstantInertia(_positive_definite(scales)), torch.zeros(1, n), test_env.control_dt,
                                 **gain_settings)
         summary = {"samples": steps, "identification_steps": steps, "train_time_s": time.perf_counter() - started,
@@ -354,7 +379,7 @@ class _ConstantInertia(torch.nn.Module):
         return self.inertia.to(q.dtype).expand(*q.shape[:-1], self.n_dof, self.n_dof)
 
 
-def _ablations(cfg, env_name, env_kwargs, controller, trainer, untrained_state, test_env) -> dict:
+def _ablations(cfg, task, controller, trainer, untrained_state, test_env) -> dict:
     """The ablation rows, each the same law and gains as ``controller`` with another model (``algo.ablations``)."""
     wanted = list(_plain(cfg.algo.get("ablations", [])) or [])
     unknown = sorted(set(wanted) - set(ABLATIONS))
@@ -364,7 +389,7 @@ def _ablations(cfg, env_name, env_kwargs, controller, trainer, untrained_state, 
     out = {}
     for label in wanted:
         if label == "oracle":
-            model = true_model(env_name, **env_kwargs)
+            model = task.true_model()
         elif label == "modelfree":
             model = ModelFree(controller.n_dof)
         elif label == "untrained":
@@ -459,8 +484,8 @@ def _run_baseline(cfg: DictConfig, out_dir: Path, logger, started: float) -> dic
     return result
 
 
-def _wrapped_env(controller, name: str, trajectory: str, systems: int, env_kwargs: dict):
-    return controller.wrap_env(make_env(name, trajectory, batch_size=systems, **env_kwargs))
+def _wrapped_env(controller, task: TrackingTask, trajectory: str, systems: int, env_kwargs: dict):
+    return controller.wrap_env(task.env(trajectory, batch_size=systems, **env_kwargs))
 
 
 STATE_FILE = "state.pt"

@@ -133,10 +133,26 @@ def test_savitzky_golay_on_a_sine():
     assert np.abs(from_qdot.qddot - qddot).max() < 1e-4
     from_q = estimate_derivatives(data.replace(qdot=None))
     assert np.abs(from_q.qdot - qdot).max() < 1e-5 and np.abs(from_q.qddot - qddot).max() < 1e-3
-    assert from_q.metadata["derivatives"] == {"window": 9, "polyorder": 4, "from": "q", "velocities_estimated": True}
+    assert from_q.metadata["derivatives"] == {"window": 9, "polyorder": 4, "from": "q", "velocities_estimated": True,
+                                              "trim": False}
     noisy = data.replace(qdot=qdot + np.random.default_rng(0).normal(scale=0.05, size=qdot.shape))
     smoothed = estimate_derivatives(noisy, window=21, polyorder=3, smooth_velocities=True)
     assert np.abs(smoothed.qdot - qdot).std() < 0.2 * 0.05
+
+
+def test_trimming_drops_the_off_centre_edges_of_each_episode():
+    """trim=True: each episode loses window // 2 samples at both ends, where the estimate is the worst."""
+    dt, w = 0.02, 3.0
+    t = np.arange(100) * dt
+    q = np.sin(w * t)[:, None]
+    data = RobotDataset(episode=np.repeat([0, 1], 50), t=np.concatenate([t[:50], t[:50]]), q=np.concatenate([q[:50]] * 2),
+                        tau=np.zeros((100, 1)))
+    full, trimmed = estimate_derivatives(data), estimate_derivatives(data, trim=True)
+    assert len(trimmed) == 100 - 2 * 2 * 4 and trimmed.episode_ids.tolist() == [0, 1]
+    truth = -(w**2) * np.sin(w * t[:50])
+    interior = np.abs(trimmed.qddot[:42, 0] - truth[4:46]).max()
+    edges = np.abs(full.qddot[:50, 0] - truth)[[0, 1, 2, 3, 46, 47, 48, 49]].max()
+    assert interior < edges  # what trimming drops is where the error was
 
 
 def test_derivative_errors():
@@ -212,3 +228,31 @@ def test_metadata_is_json(tmp_path):
         assert json.loads(str(f["metadata"])) == data.metadata
         assert "episode_names" not in f.files
     assert load_dataset(tmp_path / "x.npz").name_of(20) == "20"
+
+
+def test_noisy_sensors_exercise_the_derivative_estimate():
+    """The envs' sensor noise (observation_noise) on a logged run: Savitzky-Golay of the noisy log recovers the
+    acceleration better than differencing the noisy velocities does. Both envs get the same smooth open-loop
+    torque, so the noise-free one's velocities give the true acceleration."""
+    import torch
+
+    from llearn_torchrl.envs import Arm2DOFEnv
+
+    logs = {}
+    for label, noise in (("clean", (0.0, 0.0)), ("noisy", (2e-4, 2e-3))):
+        env = Arm2DOFEnv("quintic", observation_noise=noise)
+
+        def open_loop(td):
+            t = td["time"]
+            return td.set("action", torch.cat([2.0 * torch.sin(1.5 * t), 0.3 * torch.sin(2 * t)], -1))
+
+        logs[label] = dataset_from_rollout(env.rollout(480, open_loop), env.control_dt)
+    dt = 1 / 48
+    truth = np.gradient(logs["clean"].qdot, dt, axis=0)
+    noisy = logs["noisy"].replace(qddot=None)
+    differenced = np.gradient(noisy.qdot, dt, axis=0)
+    smoothed = estimate_derivatives(noisy, window=15, polyorder=3, smooth_velocities=True, trim=True)
+    rows = np.arange(7, 480 - 7)
+    err_sg = np.sqrt(((smoothed.qddot - truth[rows]) ** 2).mean())
+    err_fd = np.sqrt(((differenced[rows] - truth[rows]) ** 2).mean())
+    assert err_sg < 0.5 * err_fd, (err_sg, err_fd)  # measured: 0.025 against 0.067 rad/s^2

@@ -143,3 +143,19 @@ def test_the_kept_model_is_the_one_select_by_names(select_by):
     assert summary["selected_iteration"] == expected
     with pytest.raises(ValueError, match="select_by"):
         _trainer(Arm2DOFEnv("quintic", batch_size=8), DeLaN(2, hidden_sizes=(8,)), updates_per_iteration=1, select_by="loss")
+
+
+def test_a_run_whose_validation_rollouts_all_diverge_stops_with_what_to_change():
+    """The runaway guard's last line: no silent "best model = iteration 0, RMSE inf"."""
+    env = Arm2DOFEnv("quintic", batch_size=8)
+    model = DeLaN(2, hidden_sizes=(8,))
+    controller = make_controller(model, env, Lambda=20.0, H=5.0)
+    noise = make_noise(env, sigma_init=1.0, total_frames=96, frames_per_batch=96)
+    trainer = LLearningTrainer(
+        collector=make_collector(env, controller, noise, frames_per_batch=96, total_frames=96),
+        loss_module=DeLaNLoss(model, control_dt=1 / 48), optimizer=make_optimizer(model, lr=1e-3),
+        replay_buffer=make_replay_buffer(2000, 32), controller=controller,
+        # a validation system that loses track at once, whatever the model: every validation score is inf
+        validation_env=Arm2DOFEnv("quintic", max_tracking_error=1e-9), updates_per_iteration=1, progress=False)
+    with pytest.raises(FloatingPointError, match="every validation rollout diverged.*sliding_rate"):
+        trainer.train()

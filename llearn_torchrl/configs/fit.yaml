@@ -19,6 +19,7 @@ derivatives:           # Savitzky-Golay estimate of qddot (and of qdot when abse
   polyorder: 4         # degree of the local polynomial (>= 2 when qdot is estimated from q too)
   smooth_velocities: false  # re-estimate qdot from q even where logged (noisy velocity logs)
   time_tolerance: 0.01 # allowed relative deviation of a time step from its episode's median step
+  trim: true           # drop each episode's first and last window // 2 samples (off-centre estimates) from train and test
 
 model:                 # DeLaN, eq. (9); the defaults of configs/algo/llearn.yaml
   hidden_sizes: [64, 64]

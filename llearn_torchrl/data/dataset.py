@@ -453,7 +453,7 @@ def time_steps(dataset: RobotDataset, *, tolerance: float = 0.01) -> dict[int, f
 
 
 def estimate_derivatives(dataset: RobotDataset, *, window: int = 9, polyorder: int = 4, smooth_velocities: bool = False,
-                         time_tolerance: float = 0.01) -> RobotDataset:
+                         time_tolerance: float = 0.01, trim: bool = False) -> RobotDataset:
     r"""Accelerations (and, if asked or absent, velocities) from Savitzky-Golay derivatives, per episode.
 
     Each sample's derivative is that of the degree-``polyorder`` polynomial fitted by least squares to the
@@ -461,7 +461,8 @@ def estimate_derivatives(dataset: RobotDataset, *, window: int = 9, polyorder: i
     ``window // 2`` samples of an episode use the fit of the episode's first or last window). So
     :math:`\ddot q = \tfrac{d}{dt}\,\mathrm{SG}(\dot q)` when ``qdot`` is logged, or
     :math:`\dot q, \ddot q = \tfrac{d}{dt}, \tfrac{d^2}{dt^2}\,\mathrm{SG}(q)` (the same local fit) when it is not
-    or when ``smooth_velocities=True`` (noisy velocity logs).
+    or when ``smooth_velocities=True`` (noisy velocity logs). With ``trim=True`` the first and last ``window // 2``
+    samples of each episode, whose estimate comes from an off-centre fit (the largest errors), are dropped.
 
     The window trades noise for bias: it spans ``window * dt`` seconds, and a signal component of frequency
     :math:`f` is differentiated accurately while :math:`f \cdot \text{window} \cdot dt \ll 1`. A force held
@@ -511,8 +512,13 @@ def estimate_derivatives(dataset: RobotDataset, *, window: int = 9, polyorder: i
         else:
             qddot[rows] = savgol_filter(dataset.qdot[rows], deriv=1, **sg)
     settings = {"window": int(window), "polyorder": int(polyorder), "from": "q" if from_q else "qdot",
-                "velocities_estimated": bool(from_q)}
-    return dataset.replace(qdot=qdot, qddot=qddot, metadata={**dataset.metadata, "derivatives": settings})
+                "velocities_estimated": bool(from_q), "trim": bool(trim)}
+    out = dataset.replace(qdot=qdot, qddot=qddot, metadata={**dataset.metadata, "derivatives": settings})
+    if not trim:
+        return out
+    half = window // 2  # the samples without a centred window on both sides
+    keep = np.concatenate([rows[half:len(rows) - half] for _, rows in dataset.episodes()])
+    return out.select(np.sort(keep))
 
 
 # ----------------------------------------------------------------- splits

@@ -9,6 +9,7 @@ from llearn_torchrl.envs.crazyflie import (
 )
 from llearn_torchrl.envs.gym import TrackingGymEnv, register_envs
 from llearn_torchrl.envs.rigid_body import RigidBodyTrackingEnv, TwoLinkArm
+from llearn_torchrl.envs.task import TrackingTask
 from llearn_torchrl.envs.tracking import TrackingEnvBase
 from llearn_torchrl.envs.trajectories import (
     ChirpTrajectory,
@@ -28,7 +29,8 @@ from llearn_torchrl.systems import LagrangianSystem  # re-exported: the protocol
 __all__ = [
     "CRAZYFLIE_TRAJECTORIES", "CrazyflieAttitude", "CrazyflieEnv", "CrazyflieParameters", "crazyflie_trajectory",
     "ARM_TRAJECTORIES", "Arm2DOFEnv", "arm_trajectory", "LagrangianSystem", "RigidBodyTrackingEnv", "TwoLinkArm",
-    "TrackingEnvBase", "TrackingGymEnv", "register_envs", "QuinticTrajectory", "SineTrajectory", "StepTrajectory", "Trajectory",
+    "TrackingEnvBase", "TrackingGymEnv", "TrackingTask", "register_envs", "QuinticTrajectory", "SineTrajectory",
+    "StepTrajectory", "Trajectory",
     "ChirpTrajectory", "MultiSineTrajectory", "RandomMultiSine", "SmoothStart", "SplineTrajectory", "TrajectoryStack",
     "random_spline",
 ]

@@ -470,8 +470,10 @@ class URDFArmEnv(PyBulletClients, TrackingEnvBase):
         return body
 
     def _check_reference(self) -> None:
-        t = torch.arange(self.horizon + 1, dtype=torch.float64).unsqueeze(-1) * self.control_dt
-        q, qd, _ = self.trajectory(t)
+        batch = tuple(self.trajectory.batch_shape)
+        t = torch.arange(self.horizon + 1, dtype=torch.float64) * self.control_dt
+        t = t.reshape(-1, *([1] * len(batch)), 1).expand(-1, *batch, 1)  # [T, *B, 1]: one reference per system
+        q, qd, _ = (x.reshape(-1, self.n_dof) for x in self.trajectory(t))
         lower, upper = self.position_limits
         limited = lower <= upper
         out = limited & ((q < lower) | (q > upper)).any(0)
@@ -495,7 +497,8 @@ class URDFArmEnv(PyBulletClients, TrackingEnvBase):
         b = np.asarray(self.joint_damping)
         if not (b > 0).any():
             return
-        q0 = self.trajectory(torch.zeros(1, 1, dtype=torch.float64))[0][0].tolist()
+        start = self.trajectory(torch.zeros((*self.trajectory.batch_shape, 1), dtype=torch.float64))[0]
+        q0 = start.reshape(-1, self.n_dof)[0].tolist()
         D = np.array(p.calculateMassMatrix(self._bodies[0], q0, physicsClientId=self._clients[0]))
         r = np.sqrt(b)
         rate = float(np.linalg.eigvalsh(r[:, None] * np.linalg.inv(D) * r[None, :]).max()) * self.sim_dt
@@ -513,9 +516,7 @@ class URDFArmEnv(PyBulletClients, TrackingEnvBase):
 
     # -------------------------------------------------------------------- state
     def _initial_state(self, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        k = int(mask.sum())
-        q0 = self.trajectory(torch.zeros(k, 1, dtype=torch.float64))[0]
-        qdot0 = torch.zeros_like(q0)
+        q0, qdot0 = super()._initial_state(mask)  # at rest at each system's reference start
         sq, sqd = self.initial_noise
         if sq > 0:
             q0 = q0 + sq * torch.randn(q0.shape, generator=self._rng, dtype=q0.dtype)

@@ -73,9 +73,10 @@ def estimate_scales(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor, u:
 
     Examples:
         >>> import torch
-        >>> qddot = torch.randn(500, 2)
-        >>> u = qddot @ torch.tensor([[2.0, 0.3], [0.3, 0.5]])  # a constant inertia with coupling
-        >>> scales = estimate_scales(torch.zeros(500, 2), torch.zeros(500, 2), qddot, u)
+        >>> gen = torch.Generator().manual_seed(0)
+        >>> q, qdot, qddot = (torch.randn(500, 2, generator=gen) for _ in range(3))
+        >>> u = qddot @ torch.tensor([[2.0, 0.3], [0.3, 0.5]]) + 3.0 * torch.sin(q)  # coupled inertia and a gravity
+        >>> scales = estimate_scales(q, qdot, qddot, u)
         >>> [round(m, 3) for m in scales["diagonal_inertia"]]
         [2.0, 0.5]
     """

@@ -221,7 +221,8 @@ class LLearningTrainer:
         diverged = data["next", "terminated"].reshape(-1)
         if diverged.any():
             data = data[~diverged]
-        self.replay_buffer.extend(data.select(*self._loss_keys))
+        if data.batch_size.numel():  # (a TensorDict's numel() is at least 1)
+            self.replay_buffer.extend(data.select(*self._loss_keys))
         return int(diverged.sum())
 
     def _update(self) -> dict[str, float]:
@@ -259,10 +260,19 @@ class LLearningTrainer:
             data = self.identification()
         self._sink(data)
         data = data.reshape(-1)
-        self.identification_steps += data.numel()
+        self.identification_steps += data.batch_size.numel()
         self.diverged_transitions += self._store(data)
         if self.calibrate:
-            q, qdot, qddot, u = self.loss_module.samples(data[~data["next", "terminated"].reshape(-1)])
+            kept = data[~data["next", "terminated"].reshape(-1)]
+            n_kept, n_all = kept.batch_size.numel(), data.batch_size.numel()
+            if n_kept < 4 * self.controller.n_dof:
+                raise FloatingPointError(
+                    f"the identification phase kept {n_kept} of {n_all} transitions (the rest diverged or "
+                    "lost track): open-loop excitation cannot identify this plant (too strong for its lightest joint, "
+                    "or the plant falls without feedback). Lower algo.noise_fraction (the share of the actuator limits "
+                    "it excites with), or set env.inertia_scale and env.force_scale to skip it."
+                )
+            q, qdot, qddot, u = self.loss_module.samples(kept)
             angular = getattr(self.controller.model, "angular", None)
             self.scales = estimate_scales(q, qdot, qddot, u, angular)
             self.controller.model.energy_scale = self.scales["inertia_scale"]
@@ -331,6 +341,12 @@ class LLearningTrainer:
                 break
         bar.close()
         self.collector.shutdown()
+        if self.history and not any(math.isfinite(r["rmse"]) for r in self.history):
+            raise FloatingPointError(
+                f"every validation rollout diverged ({self.iteration} iterations, {self.samples} plant steps): no model "
+                "tracked the validation references. Lower the feedback (algo.gains.sliding_rate, lambda_rate), the "
+                "exploration (algo.noise_fraction), or give the training references a smaller workspace."
+            )
         return self.summary()
 
     def summary(self) -> dict:

@@ -2,6 +2,10 @@
 # The paper's 2-DOF arm (Table 2): plant constants live in llearn_torchrl/envs/rigid_body.py:TwoLinkArm.
 env:
   name: arm2dof
+  task:                # the system, instantiated by Hydra: a llearn_torchrl.envs.TrackingTask (a YAML of your own
+    _target_: llearn_torchrl.envs.registry.make_task  # names your class here, docs/api.md "Your own system")
+    name: ${env.name}
+    options: ${env.kwargs}
   # protocol=split: the three roles (names of llearn_torchrl.envs.arm2dof.arm_trajectory), never sharing a reference
   train_trajectory: random_sine          # a random multi-sine family, a new member per episode
   validation_trajectory: [validation_sine]  # Algorithm 1's E_k test and the model choice (counted, stored)

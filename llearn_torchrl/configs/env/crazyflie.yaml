@@ -2,6 +2,10 @@
 # Crazyflie 2.0 attitude in PyBullet (Table 3): plant constants live in llearn_torchrl/envs/crazyflie.py and the URDF.
 env:
   name: crazyflie
+  task:                # the system, instantiated by Hydra: a llearn_torchrl.envs.TrackingTask (a YAML of your own
+    _target_: llearn_torchrl.envs.registry.make_task  # names your class here, docs/api.md "Your own system")
+    name: ${env.name}
+    options: ${env.kwargs}
   # protocol=split: the three roles (names of llearn_torchrl.envs.crazyflie.crazyflie_trajectory)
   train_trajectory: random_attitude          # random multi-sine attitudes up to 1 rad, a new member per episode
   validation_trajectory: [validation_attitude]

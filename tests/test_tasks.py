@@ -1,0 +1,74 @@
+"""Any robot through the command: the shipped tasks by name, and a user's own class and YAML with no code edited."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+from _cli import run_in_process
+
+from llearn_torchrl.envs.registry import ENVS, make_task
+from llearn_torchrl.envs.task import TrackingTask
+
+ROOT = Path(__file__).resolve().parents[1]
+
+DOC = (ROOT / "docs" / "api.md").read_text().split("## Your own system", 1)[1]
+USER_TASK = DOC.split("```python", 1)[1].split("```", 1)[0]  # the class of docs/api.md, as written there
+USER_YAML = DOC.split("```yaml", 1)[1].split("```", 1)[0]
+
+
+def test_a_users_own_task_trains_from_the_command_with_a_yaml_beside_its_class(tmp_path):
+    """docs/api.md's "Your own system", as written there: the class, the YAML and the command."""
+    (tmp_path / "my_robot.py").write_text(textwrap.dedent(USER_TASK))
+    (tmp_path / "conf" / "env").mkdir(parents=True)
+    (tmp_path / "conf" / "env" / "my_robot.yaml").write_text(textwrap.dedent(USER_YAML))
+    env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{ROOT}"}
+    cmd = [sys.executable, "-m", "llearn_torchrl.train", "+env=my_robot", f"hydra.searchpath=[file://{tmp_path / 'conf'}]",
+           f"hydra.run.dir={tmp_path / 'run'}", "algo.ablations=[oracle,modelfree]", "logger=none", "plot=false",
+           "progress=false"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((tmp_path / "run" / "eval.json").read_text())
+    # the roles came from the task's own defaults; the budget was spent and counted
+    assert result["env"] == "pendulum" and result["train_trajectory"] == "family"
+    assert result["test_trajectories"] == ["swing"] and result["samples"] == 1500
+    assert result["rmse"] < result["ablations"]["modelfree"]["swing"]["rmse"]
+
+
+@pytest.mark.parametrize("name", sorted(ENVS))
+def test_every_shipped_task_names_its_references_and_builds_its_envs(name):
+    task = make_task(name)
+    assert isinstance(task, TrackingTask) and task.protocol["train"] in task.trajectories
+    for role in ("validation", "test"):
+        assert set(task.protocol[role]) <= set(task.trajectories)
+    env = task.env(task.protocol["train"], batch_size=2)
+    assert env.batch_size == (2,) and env.n_dof == len(task.angular) == task.true_model().n_dof
+    env.close()
+    with pytest.raises(ValueError, match="Unknown trajectory"):
+        task.env("zigzag")
+
+
+def test_planar_three_links_from_the_command(tmp_path):
+    result = run_in_process(tmp_path, "+env=planar", "env.n_links=3", "collector.total_frames=1500", "collector.iterations=2",
+                            "algo.updates_per_iteration=20", "env.test_trajectories=[fast_sine]",
+                            "algo.ablations=[oracle]", "logger=none", "plot=false", "progress=false")
+    assert result["env"] == "planar" and len(result["gains"]["Lambda"]) == 3
+    assert result["samples"] == result["identification_steps"] + result["collected"] + result["validation_steps"] <= 1500
+    assert result["ablations"]["oracle"]["fast_sine"]["rmse"] < 0.01
+
+
+def test_the_iiwa_from_the_command(tmp_path):
+    """The iiwa task end to end through the command: the oracle at the rule's gains tracks the test suite; and an
+    L-Learning run that cannot identify the plant stops with what to change. (Open-loop excitation at a share of this
+    URDF's 300 N m effort limits spins the 1e-3 kg m^2 wrist, and without feedback the arm falls under gravity: the
+    identification phase keeps too few transitions. Issue 8's per-joint recipe is still to come.)"""
+    result = run_in_process(tmp_path / "oracle", "+env=iiwa", "algo=oracle", "env.test_trajectories=[fast_sine]",
+                            "logger=none", "plot=false", "progress=false")
+    assert result["env"] == "iiwa" and len(result["gains"]["H"]) == 7
+    assert result["test"]["fast_sine"]["rmse"] < 0.01
+    with pytest.raises(SystemExit, match="identification phase kept .*noise_fraction"):
+        run_in_process(tmp_path / "llearn", "+env=iiwa", "env.num_workers=1", "env.num_envs=2",
+                       "collector.total_frames=1200", "collector.iterations=1", "algo.updates_per_iteration=5",
+                       "logger=none", "plot=false", "progress=false")
