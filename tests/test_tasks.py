@@ -26,7 +26,8 @@ def test_a_users_own_task_trains_from_the_command_with_a_yaml_beside_its_class(t
     (tmp_path / "conf" / "env" / "my_robot.yaml").write_text(textwrap.dedent(USER_YAML))
     env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{ROOT}"}
     cmd = [sys.executable, "-m", "llearn_torchrl.train", "+env=my_robot", f"hydra.searchpath=[file://{tmp_path / 'conf'}]",
-           f"hydra.run.dir={tmp_path / 'run'}", "algo.ablations=[oracle,modelfree]", "logger=none", "plot=false",
+           f"hydra.run.dir={tmp_path / 'run'}", "algo.ablations=[oracle,modelfree]", "algo.updates_per_iteration=100",
+           "logger=none", "plot=false",
            "progress=false"]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
