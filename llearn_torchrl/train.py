@@ -206,6 +206,12 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     if "mlp" in ablations:
         result["mlp_parameters"] = ablations["mlp"]["parameters"]
     _save_rollout(test, roles["test"], out_dir)
+    if cfg.get("save_dataset", False) and cfg.algo.name != "llearn":  # an oracle or model-free run: its test rollouts
+        log = DatasetRecorder(test_env.control_dt, system=task.true_model(), coordinate_names=test_env.coordinate_names,
+                              angular=task.angular, metadata={"env": task.name, "algo": cfg.algo.name, "seed": int(cfg.seed)})
+        for i, steps in enumerate(m["steps"] for m in test.metrics.values()):
+            log.add(test.rollout[i : i + 1, :steps])
+        save_dataset(log.dataset(), out_dir / "dataset.npz")
     report = stability_report(controller, test.rollout, valid=test.valid, true_model=task.true_model(),
                               observation_noise=tuple(env_kwargs.get("observation_noise", (0.0, 0.0))))
     (out_dir / "stability.json").write_text(json.dumps(report, indent=2))

@@ -229,3 +229,12 @@ def test_training_improves_tracking_and_its_log_round_trips_through_the_fit(tmp_
             "none": make_controller(ModelFree(2), env, **gains)}
     scores = {k: v.metrics["chirp"]["rmse"] for k, v in evaluate_controllers(env, rows, ["chirp"]).items()}
     assert scores["fitted"] < 4 * scores["oracle"] and 3 * scores["fitted"] < scores["none"], scores
+
+
+def test_an_oracle_run_writes_its_rollouts_as_a_dataset(tmp_path):
+    from llearn_torchrl.data import load_dataset
+
+    result = _run(tmp_path, "+env=arm2dof", "algo=oracle", "env.test_trajectories=[quintic,fast_sine]", "save_dataset=true",
+                  "logger=none", "plot=false", "progress=false")
+    log = load_dataset(tmp_path / "dataset.npz")
+    assert len(log) == result["test_steps"] == 480 + 480 and log.episode_ids.tolist() == [0, 1] and log.has_ground_truth

@@ -12,7 +12,8 @@ plot: true           # write tracking.png (Fig. 3 / Fig. 4 style) and tracking_t
 threads: 1           # torch intra-op threads (1 is fastest for these small networks on a 2-core machine)
 checkpoint_interval: 1  # write state.pt (atomically) every N iterations; 0 = never (baselines: on/off, algo.checkpoint_every sets when)
 resume: false        # continue the run in hydra.run.dir from its state.pt (same overrides)
-save_dataset: false  # write dataset.npz: every plant step of an L-Learning run in the format of docs/data.md
+save_dataset: false  # write dataset.npz in the format of docs/data.md: every plant step of an L-Learning run, the
+                     # test rollouts of an oracle or model-free run (the baselines write none)
 
 controller:          # eq. (19). Lambda and H null: the gain rule (algo.gains) on the learned model; set both (and A)
   Lambda: null       # to fix them by hand. protocol=paper uses env.paper.controller instead.
