@@ -198,6 +198,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         "test_trajectories": roles["test"],
         "samples": int(summary["samples"]), "rmse": first["rmse"], "itae": first["itae"],
         "test": scored, "test_steps": test.plant_steps,
+        **({"validation": {"rmse": summary["rmse"], "itae": summary["itae"]}} if "rmse" in summary else {}),
         "ablations": {label: a["test"] for label, a in ablations.items()},
         "gains": controller.gains(), "train_time_s": float(summary["train_time_s"]),
         **({"scales": scales} if scales else {}),

@@ -14,8 +14,9 @@ inertia :math:`\hat D`, so one rule fits an arm of 1 kg m^2 and a drone of 1e-5 
   sampling rate;
 * :math:`H = h\,\bar D` with :math:`\bar D` the mean of :math:`\hat D(q)` over the visited states, so the sliding
   loop :math:`\dot s \approx -\hat D^{-1} H s` has the same rate in every direction, and :math:`h` the largest value
-  for which its fastest mode over those states, :math:`h \max_q \lambda_{max}(\hat D(q)^{-1} \bar D)`, stays at
-  ``sliding_rate`` :math:`/ \Delta t` (1 would be dead-beat at the control period);
+  for which its fastest mode, :math:`h\,\lambda_{max}(\hat D(q)^{-1} \bar D)`, stays at ``sliding_rate``
+  :math:`/ \Delta t` (1 would be dead-beat at the control period) on the ``mode_quantile`` (90 %) of the states
+  where it is slowest;
 * :math:`A^{-1} = c_A\, H \bar D^{-1} H / 4`: for one mode, :math:`\bar D \ddot s + H \dot s + A^{-1} s = 0` is
   critically damped at :math:`c_A = 1` (``integral_damping``, the default): the integral removes the model's
   residual as fast as the sliding loop allows without ringing; :math:`c_A < 1` makes it slower.
@@ -31,7 +32,7 @@ import torch
 
 @torch.no_grad()
 def lyapunov_gains(model, q: torch.Tensor, control_dt: float, *, lambda_rate: float = 0.5, sliding_rate: float = 0.5,
-                   integral_damping: float | None = 1.0) -> dict:
+                   integral_damping: float | None = 1.0, mode_quantile: float = 0.9) -> dict:
     """``{"Lambda", "H", "A"}`` (nested lists) of eq. (19) for ``model`` at the states ``q`` (``[N, n]``).
 
     Args:
@@ -42,6 +43,10 @@ def lyapunov_gains(model, q: torch.Tensor, control_dt: float, *, lambda_rate: fl
         lambda_rate: :math:`c_\\Lambda` (``Lambda = lambda_rate / control_dt``).
         sliding_rate: the fastest sliding mode's rate times ``control_dt``.
         integral_damping: :math:`c_A`, or ``None`` for no integral term (``A`` is then ``None``).
+        mode_quantile: the quantile over the states of each state's fastest mode that is held at ``sliding_rate``
+            (1: the maximum, every state; 0.9, the default: the slowest 90 % of them, so that the rare, most
+            ill-conditioned configurations, such as Euler angles near 1 rad of pitch, do not soften the gains
+            everywhere; those run at most 1/0.5 = 2x faster before the sampling's dead-beat bound).
 
     Examples:
         >>> import torch
@@ -63,7 +68,8 @@ def lyapunov_gains(model, q: torch.Tensor, control_dt: float, *, lambda_rate: fl
     D_bar = D.mean(0)
     # fastest mode of qdot-free sliding dynamics D(q) s' = -h D_bar s over the states: eigenvalues of D(q)^-1 D_bar
     # (real and positive: similar to D^-1/2 D_bar D^-1/2)
-    fastest = torch.linalg.eigvals(torch.linalg.solve(D, D_bar.expand_as(D))).real.max()
+    per_state = torch.linalg.eigvals(torch.linalg.solve(D, D_bar.expand_as(D))).real.amax(-1)
+    fastest = per_state.max() if mode_quantile >= 1 else torch.quantile(per_state, mode_quantile)
     h = sliding_rate / (control_dt * float(fastest))
     H = h * D_bar
     n = model.n_dof

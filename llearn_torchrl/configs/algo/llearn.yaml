@@ -26,6 +26,9 @@ gains:                   # protocol=split, controller.Lambda/H null: the gain ru
   lambda_rate: 0.5       # re-derived from the learned model after every update round. Lambda = lambda_rate / dt
   sliding_rate: 0.5      # H = h mean(D-hat), h such that the fastest sliding mode's rate is sliding_rate / dt
   integral_damping: 1.0  # A^-1 = c H mean(D-hat)^-1 H / 4 (c = 1: critically damped); null = no integral term
+  mode_quantile: 0.9     # the fastest mode is held at sliding_rate / dt on 90 % of the workspace's states (1 = all:
+                         # on the Crazyflie's 1 rad attitudes that softened H 4x and raised the validation RMSE from
+                         # 0.0019 to 0.0029, seed 0; 0.5 let half the states exceed it)
 noise_fraction: 0.15     # I_0 = this share of each actuator limit (noise.sigma_init null)
 identification_fraction: 0.04  # share of the budget spent on open-loop excitation before iteration 1, which sets
                                # the energy and force scales (env.inertia_scale / force_scale null)

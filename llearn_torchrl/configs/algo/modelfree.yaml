@@ -6,6 +6,7 @@ gains:
   lambda_rate: 0.5
   sliding_rate: 0.5
   integral_damping: 1.0
+  mode_quantile: 0.9
 noise_fraction: 0.15
 identification_fraction: 0.04
 ablations: []           # no ablation rows (those come with algo=llearn runs)

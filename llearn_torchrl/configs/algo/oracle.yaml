@@ -6,4 +6,5 @@ gains:
   lambda_rate: 0.5
   sliding_rate: 0.5
   integral_damping: 1.0
+  mode_quantile: 0.9
 ablations: []           # no ablation rows (those come with algo=llearn runs)
