@@ -1,14 +1,16 @@
-"""Issue 6: the three hot paths, each variant against its baseline variant, measured in the same run.
+"""Issues 6 and 11: the hot paths, each variant against its baseline variant, measured in the same run.
 
     python benchmarks/perf.py            # full table, written to docs/results.md
-    python benchmarks/perf.py --quick    # fewer repeats, no torch.compile variants
+    python benchmarks/perf.py --quick    # fewer repeats and sizes, no torch.compile variants, no PyBullet
 
 Rows: path, variant, batch, median time per call (the best of 5 rounds' medians), throughput, ratio to the path's
-baseline variant (>1 = faster).
+baseline variant (>1 = faster). Variants of one path are interleaved round by round, so a load spike on the shared
+machine hits them alike. With a CUDA device present a GPU section repeats the loss and controller rows there.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 from functools import partial
@@ -39,6 +41,84 @@ def median_time(fn, repeats: int, warmup: int = 3, rounds: int = 5) -> float:
     return best
 
 
+def interleaved(fns: dict, repeats: int, warmup: int = 3, rounds: int = 5, sync=None) -> dict:
+    """:func:`median_time` of several variants, round-robin: each round times every variant in turn (``sync`` waits
+    for an accelerator's queue), and each variant keeps the best of its rounds' medians."""
+    wait = sync or (lambda: None)
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+        wait()
+    best = dict.fromkeys(fns, float("inf"))
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            times = []
+            for _ in range(max(repeats // rounds, 1)):
+                start = time.perf_counter()
+                fn()
+                wait()
+                times.append(time.perf_counter() - start)
+            best[name] = min(best[name], statistics.median(times))
+    return best
+
+
+def _random_transitions(n: int, batch: int, device="cpu") -> TensorDict:
+    """Transitions of an ``n``-coordinate system (the loss's cost does not depend on the values)."""
+    g = torch.Generator().manual_seed(n * batch)
+    x = lambda scale=1.0: (scale * torch.randn(batch, n, generator=g)).to(device)  # noqa: E731
+    return TensorDict({"q": x(), "qdot": x(), "action": x(5.0), "next": {"q": x(), "qdot": x()}}, batch_size=[batch],
+                      device=device)
+
+
+def bench_loss_scaling(ns, batches, repeats, device="cpu"):
+    """Eq. (12)'s forward + backward (no optimiser) for both derivative paths, by system size ``n``."""
+    rows = []
+    sync = torch.cuda.synchronize if torch.device(device).type == "cuda" else None
+    for n in ns:
+        for batch in batches:
+            data = _random_transitions(n, batch, device)
+            steps = {}
+            for method in ("structured", "hessian"):
+                model = make_model(n).to(device)  # the training default (configs/algo/llearn.yaml)
+                loss = DeLaNLoss(model, control_dt=1 / 48, method=method).to(device)
+
+                def step(loss=loss, model=model):
+                    model.zero_grad(set_to_none=True)
+                    loss(data)["loss_delan"].backward()
+
+                steps[method] = step
+            times = interleaved(steps, repeats, sync=sync)
+            for method, t in times.items():
+                rows.append((f"DeLaN loss fwd+bwd, n={n}" + ("" if device == "cpu" else f" ({device})"),
+                             "structured" if method == "structured" else "hessian (eq. 11, torch.func HVP)", batch, t,
+                             f"{batch / t:,.0f} samples/s", f"{times['structured'] / t:.2f}x"))
+    return rows
+
+
+def bench_controller_n(n, repeats, compile_variants, device="cpu"):
+    """The eq. (19) step on a DeLaN of ``n`` coordinates (``control()`` on tensors, integral on)."""
+    rows = []
+    sync = torch.cuda.synchronize if torch.device(device).type == "cuda" else None
+    for batch in (1, 1024):
+        ctrl = LyapunovController(make_model(n), 20.0, 5.0, A=0.01, action_low=-30, action_high=30).to(device)
+        g = torch.Generator().manual_seed(batch)
+        inputs = tuple((0.3 * torch.randn(batch, n, generator=g)).to(device) for _ in range(6))
+        time_in = torch.zeros(batch, 1, device=device)
+        step = ctrl.deployable()
+        variants = {"control() on tensors (learned model)": lambda: ctrl.control(*inputs),
+                    "deployable() step, eager": lambda: step(*inputs, time_in)}
+        if compile_variants:
+            compiled = torch.compile(step, fullgraph=True)
+            variants["deployable() + torch.compile"] = lambda: compiled(*inputs, time_in)
+        with torch.no_grad():
+            times = interleaved(variants, repeats, warmup=10, sync=sync)
+        base = next(iter(times.values()))
+        for name, t in times.items():
+            rows.append((f"controller step, DeLaN n={n}" + ("" if device == "cpu" else f" ({device})"), name, batch,
+                         t, f"{1 / t:,.0f} steps/s", f"{base / t:.2f}x"))
+    return rows
+
+
 def _transitions(batch: int) -> TensorDict:
     env = Arm2DOFEnv("sine", batch_size=batch)
     td = env.reset()
@@ -51,28 +131,35 @@ def bench_loss(batches, repeats, compile_variants):
     rows = []
     for batch in batches:
         data = _transitions(batch)
-        base = None
         variants = [("hessian (eq. 11, torch.func)", "hessian", False), ("structured", "structured", False)]
         if compile_variants:
             variants += [("hessian + torch.compile", "hessian", True), ("structured + torch.compile", "structured", True)]
+        steps, failed = {}, {}
         for name, method, compiled in variants:
             model = make_model(2)  # the training default (configs/algo/llearn.yaml)
             loss = DeLaNLoss(model, control_dt=1 / 48, method=method)
             opt = torch.optim.Adam(model.parameters(), lr=1e-4)
             forward = torch.compile(loss) if compiled else loss
 
-            def step():
+            def step(forward=forward, opt=opt):
                 out = forward(data)["loss_delan"]
                 opt.zero_grad(set_to_none=True)
                 out.backward()
                 opt.step()
 
             try:
-                t = median_time(step, repeats, warmup=5 if compiled else 3)
-            except Exception as err:  # a compile failure is reported, not fatal
-                rows.append(("DeLaN loss fwd+bwd+Adam", name, batch, float("nan"), f"failed: {type(err).__name__}", ""))
+                step()  # a compile failure is reported, not fatal
+            except Exception as err:
+                failed[name] = f"failed: {type(err).__name__}"
                 continue
-            base = base or t
+            steps[name] = step
+        times = interleaved(steps, repeats, warmup=5 if compile_variants else 3)
+        base = times.get(variants[0][0])
+        for name, _, _ in variants:
+            if name in failed:
+                rows.append(("DeLaN loss fwd+bwd+Adam", name, batch, float("nan"), failed[name], ""))
+                continue
+            t = times[name]
             rows.append(("DeLaN loss fwd+bwd+Adam", name, batch, t, f"{batch / t:,.0f} samples/s", f"{base / t:.2f}x"))
     return rows
 
@@ -93,11 +180,10 @@ def bench_controller(repeats, compile_variants):
             exported = torch.export.export(step, inputs).module()
             variants += [("deployable() + torch.compile", lambda: compiled(*inputs)),
                          ("deployable() + torch.export, .module()", lambda: exported(*inputs))]
-        base = None
-        for name, fn in variants:
-            with torch.no_grad():
-                t = median_time(fn, repeats, warmup=10)
-            base = base or t
+        with torch.no_grad():
+            times = interleaved(dict(variants), repeats, warmup=10)
+        base = times[variants[0][0]]
+        for name, t in times.items():
             rows.append(("controller step (integral on)", name, batch, t, f"{1 / t:,.0f} steps/s", f"{base / t:.2f}x"))
     return rows
 
@@ -158,21 +244,37 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     repeats = 10 if args.quick else 50
+    load = os.getloadavg()
+    ns, batches = ((2, 7), (512,)) if args.quick else ((2, 3, 7), (512, 4096))
     rows = bench_loss([512] if args.quick else [512, 4096], repeats, compile_variants=not args.quick)
+    rows += bench_loss_scaling(ns, batches, repeats)
     rows += bench_controller(repeats * 4, compile_variants=not args.quick)
+    rows += bench_controller_n(7, repeats * 4, compile_variants=not args.quick)
     rows += bench_collection(repeats)
-    rows += bench_crazyflie(repeats)
+    if not args.quick:
+        rows += bench_crazyflie(repeats)
+    gpu = []
+    if torch.cuda.is_available():  # the GPU section: the same loss and controller rows on the device
+        gpu = bench_loss_scaling(ns, batches, repeats, device="cuda")
+        gpu += bench_controller_n(7, repeats * 4, compile_variants=False, device="cuda")
+    header = "| path | variant | batch | median time (best of 5 rounds) | throughput | ratio to baseline |"
     lines = [
-        "## Hot paths (issue 6)", "",
-        f"Command: `{command()}` — {stamp()} — {machine()}.", "",
-        "| path | variant | batch | median time (best of 5 rounds) | throughput | ratio to baseline |",
-        "|---|---|---|---|---|---|",
+        "## Hot paths (issues 6 and 11)", "",
+        f"Command: `{command()}` — {stamp()} — {machine()}; load average {load[0]:.1f} at the start, "
+        f"{os.getloadavg()[0]:.1f} at the end (2 cores shared with other jobs: absolute times are inflated by the "
+        "load, the ratios within a path are interleaved round by round).", "",
+        "The loss scaling rows are forward + backward without the optimiser; their ratio is the structured path's "
+        "time over the row's (>1: faster than structured).", "",
+        header, "|---|---|---|---|---|---|",
     ]
-    for path, variant, batch, t, thr, ratio in rows:
-        lines.append(f"| {path} | {variant} | {batch} | {t * 1e3:.3f} ms | {thr} | {ratio} |")
+    row = lambda r: f"| {r[0]} | {r[1]} | {r[2]} | {r[3] * 1e3:.3f} ms | {r[4]} | {r[5]} |"  # noqa: E731
+    lines += [row(r) for r in rows]
+    lines += ["", f"GPU section: {torch.cuda.get_device_name()}." if gpu else "GPU section: no CUDA device here.", ""]
+    if gpu:
+        lines += [header, "|---|---|---|---|---|---|", *(row(r) for r in gpu)]
     print("\n".join(lines))
     if not args.no_write:
-        write_section("perf", "\n".join(lines), {"rows": rows})
+        write_section("perf", "\n".join(lines), {"rows": rows, "gpu_rows": gpu, "load_average": [load[0], os.getloadavg()[0]]})
 
 
 if __name__ == "__main__":

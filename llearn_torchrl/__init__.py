@@ -41,9 +41,19 @@ from llearn_torchrl.evaluation import (
     tracking_metrics,
     tracking_rollout,
 )
-from llearn_torchrl.models import DeLaN, InverseDynamicsMLP, ModelFree
+from llearn_torchrl.models import (
+    AttitudeRegressor,
+    DeLaN,
+    ForwardDynamicsMLP,
+    InverseDynamicsMLP,
+    ModelFree,
+    PlanarArmRegressor,
+    RigidBodyModel,
+    fit_inertial_parameters,
+)
 from llearn_torchrl.modules import AnnealedGaussianNoise, ControllerStep, LyapunovController, lyapunov_gains
 from llearn_torchrl.objectives import DeLaNLoss
+from llearn_torchrl.planning import LagrangianWorldModel, MPPIPolicy
 from llearn_torchrl.stability import stability_report
 from llearn_torchrl.systems import LagrangianSystem
 from llearn_torchrl.trainers import (
@@ -62,6 +72,8 @@ from llearn_torchrl.trainers import (
 __version__ = "0.1.0"
 
 __all__ = [
+    "ForwardDynamicsMLP", "LagrangianWorldModel", "MPPIPolicy",  # issue 9: DeLaN as a TorchRL world model (mppi)
+    "AttitudeRegressor", "PlanarArmRegressor", "RigidBodyModel", "fit_inertial_parameters",  # issue 9: sysid/adaptive
     "AnnealedGaussianNoise", "Arm2DOFEnv", "ChirpTrajectory", "ControllerStep", "DeLaN", "DeLaNLoss",
     "InverseDynamicsMLP", "LLearningTrainer", "LagrangianSystem", "LyapunovController", "ModelFree",
     "MultiSineTrajectory", "QuinticTrajectory", "RandomMultiSine", "RigidBodyTrackingEnv", "RobotDataset",

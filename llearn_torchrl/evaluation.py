@@ -100,7 +100,10 @@ def _lyapunov_rollout(base: TrackingEnvBase, controllers: Sequence) -> TensorDic
     """Controllers' closed loops on plain tensors: no TensorDict per step, no policy-module dispatch.
 
     The env's systems are split into ``len(controllers)`` equal consecutive blocks, block ``p`` driven by
-    ``controllers[p]``: several controllers share one batched env (and its one step per control period).
+    ``controllers[p]``: several controllers share one batched env (and its one step per control period). A controller
+    with a state of its own (an adaptive law's estimates) provides ``initial_state(systems)`` and
+    ``step(q, qdot, q_ref, qdot_ref, qddot_ref, state, time) -> (u, next_state)`` (the protocol of
+    :class:`~llearn_torchrl.modules.ControllerStep`) and is stepped through them instead of ``d_hat``.
     """
     base.reset_systems()
     obs = base.measure()
@@ -110,12 +113,21 @@ def _lyapunov_rollout(base: TrackingEnvBase, controllers: Sequence) -> TensorDic
     size = systems // len(controllers)
     blocks = [slice(i * size, (i + 1) * size) for i in range(len(controllers))]
     flat = lambda x: x.reshape(systems, x.shape[-1])  # noqa: E731
-    d_hats = [torch.zeros(size, base.n_dof, dtype=base.dtype) if c.use_integral else None for c in controllers]
+    stateful = [hasattr(c, "initial_state") for c in controllers]
+    zeros = lambda: torch.zeros(size, base.n_dof, dtype=base.dtype, device=obs["q"].device)  # noqa: E731
+    d_hats = [c.initial_state(size) if own else zeros() if c.use_integral else None
+              for c, own in zip(controllers, stateful)]
     rows, nexts = [], []
     for _ in range(base.horizon):
         x = {k: flat(v) for k, v in obs.items()}
         forces, row_d_hat = [], []
         for i, (ctrl, block) in enumerate(zip(controllers, blocks)):
+            if stateful[i]:
+                u, d_hats[i] = ctrl.step(*(x[k][block] for k in ("q", "qdot", "q_ref", "qdot_ref", "qddot_ref")),
+                                         d_hats[i], x["time"][block])
+                forces.append(u)
+                row_d_hat.append(torch.zeros_like(u))
+                continue
             u, sliding = ctrl.control(x["q"][block], x["qdot"][block], x["q_ref"][block], x["qdot_ref"][block],
                                       x["qddot_ref"][block], d_hat=d_hats[i])
             forces.append(u)
@@ -136,7 +148,8 @@ def _lyapunov_rollout(base: TrackingEnvBase, controllers: Sequence) -> TensorDic
 
 def _score(rollout: TensorDictBase, horizons: torch.Tensor, labels: list[str], dt: float) -> SuiteResult:
     """Per-reference metrics of an ``[R, T]`` rollout, each reference over its own horizon."""
-    steps = torch.arange(rollout.shape[-1])
+    horizons = horizons.to(rollout["next", "q"].device)  # a host simulator counts its steps on the CPU
+    steps = torch.arange(rollout.shape[-1], device=horizons.device)
     within = steps < horizons.unsqueeze(-1)
     failed = (rollout["next", "terminated"].squeeze(-1) & within).to(torch.long)
     # steps up to and including the first failure happened on the plant; after it the system is out of the test

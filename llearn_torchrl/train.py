@@ -32,8 +32,9 @@ from llearn_torchrl.data import DatasetRecorder, save_dataset
 from llearn_torchrl.envs.registry import ENVS, make_task
 from llearn_torchrl.envs.task import TrackingTask
 from llearn_torchrl.envs.trajectories import TrajectoryStack
-from llearn_torchrl.evaluation import evaluate_controllers, evaluate_tracking
+from llearn_torchrl.evaluation import evaluate_controllers, evaluate_suite, evaluate_tracking
 from llearn_torchrl.models import InverseDynamicsMLP, ModelFree
+from llearn_torchrl.modules.controller import LyapunovController
 from llearn_torchrl.modules.gains import lyapunov_gains
 from llearn_torchrl.objectives.delan_loss import DeLaNLoss
 from llearn_torchrl.plotting import plot_suite, plot_tracking
@@ -47,8 +48,9 @@ from llearn_torchrl.trainers.factories import (
     make_noise,
     make_optimizer,
     make_replay_buffer,
+    resolve_device,
 )
-from llearn_torchrl.trainers.identification import estimate_scales, excite
+from llearn_torchrl.trainers.identification import ConstantInertia, estimate_scales, excite
 from llearn_torchrl.trainers.llearn import LLearningTrainer
 
 PROTOCOLS = ("split", "paper")
@@ -139,14 +141,16 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     torch.set_num_threads(cfg.threads)
     if cfg.protocol not in PROTOCOLS:
         raise ValueError(f"protocol: expected one of {PROTOCOLS}, got {cfg.protocol!r}.")
+    resolve_device(cfg.get("device", "cpu"))  # a cuda request on a machine without one fails here, before any work
     env_name = cfg.env.name
     env_kwargs = _plain(cfg.env.get("kwargs")) or {}
     logger = make_logger(cfg.logger.type, out_dir, f"{env_name}-{cfg.algo.name}",
                          **{k: v for k, v in _plain(cfg.logger).items() if k != "type"})
-    if cfg.algo.name in BASELINES:
+    if cfg.algo.name in BASELINES and not cfg.algo.get("level", False):  # level=true: the split run of algo.build
         if cfg.env.name not in ENVS or cfg.env.name in ("planar", "iiwa"):
-            raise ValueError(f"algo={cfg.algo.name}: the baselines run on the paper's systems (arm2dof, crazyflie) "
-                             f"only so far, not on env {cfg.env.name!r} (issue 9 brings them to every task).")
+            raise ValueError(f"algo={cfg.algo.name}: the paper-protocol baselines run on the paper's systems (arm2dof, "
+                             f"crazyflie) only, not on env {cfg.env.name!r}; algo.level=true (sac, td3) or "
+                             "algo=residual_sac runs the levelled RL on any task under protocol=split.")
         return _run_baseline(cfg, out_dir, logger, started)
     task = _task(cfg)
     roles = _roles(cfg, task)
@@ -169,6 +173,9 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
                                                           gain_settings, paper)
         untrained = copy.deepcopy(trainer.controller.model.state_dict())
         summary = trainer.train()
+        # the scoring, the ablations and the reports run on the CPU whatever device trained (the same code scores
+        # every run); the model moves back with the controller and the loss that hold it
+        trainer.controller.cpu(), trainer.loss_module.cpu()
         for env in opened:  # the validation and identification envs (PyBullet clients on the drone)
             env.close()
         if recorder is not None:
@@ -176,16 +183,14 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         controller = trainer.controller
         model_kwargs["energy_scale"] = controller.model.energy_scale
         ablations = _ablations(cfg, task, controller, trainer, untrained, test_env)
+    elif cfg.algo.get("build") is not None:
+        controller, summary = _built(cfg, task, roles, test_env, logger, manual, gain_settings, out_dir)
     else:
-        raise ValueError(f"Unknown algo {cfg.algo.name!r}: expected llearn, oracle, modelfree or one of {sorted(BASELINES)}.")
+        raise ValueError(f"Unknown algo {cfg.algo.name!r}: expected llearn, oracle, modelfree, one of "
+                         f"{sorted(BASELINES)}, or an algo config with a build._target_ (docs/api.md).")
     scales = summary.get("scales")
-    # every row's controller on the test references at once: one batched env, copies of the suite side by side
     rows = {cfg.algo.name: controller, **{label: ablation.pop("controller") for label, ablation in ablations.items()}}
-    references = [task.reference(name) for name in roles["test"]]
-    scoring_env = task.env(TrajectoryStack(references * len(rows)), batch_size=len(references) * len(rows), **SCORING)
-    scoring_env.set_seed(cfg.seed)
-    results = evaluate_controllers(scoring_env, rows, roles["test"])
-    scoring_env.close()
+    results = _score_rows(task, roles["test"], rows, cfg.seed)
     test = results[cfg.algo.name]
     scored = {name: _scores(m) for name, m in test.metrics.items()}
     for label, ablation in ablations.items():
@@ -200,7 +205,8 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         "test": scored, "test_steps": test.plant_steps,
         **({"validation": {"rmse": summary["rmse"], "itae": summary["itae"]}} if "rmse" in summary else {}),
         "ablations": {label: a["test"] for label, a in ablations.items()},
-        "gains": controller.gains(), "train_time_s": float(summary["train_time_s"]),
+        "gains": controller.gains() if hasattr(controller, "gains") else {},
+        "train_time_s": float(summary["train_time_s"]),
         **({"scales": scales} if scales else {}),
         **{k: v for k, v in summary.items() if k.startswith("time_") or k in _SUMMARY_KEYS},
     }
@@ -213,13 +219,14 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         for i, steps in enumerate(m["steps"] for m in test.metrics.values()):
             log.add(test.rollout[i : i + 1, :steps])
         save_dataset(log.dataset(), out_dir / "dataset.npz")
-    report = stability_report(controller, test.rollout, valid=test.valid, true_model=task.true_model(),
-                              observation_noise=tuple(env_kwargs.get("observation_noise", (0.0, 0.0))))
-    (out_dir / "stability.json").write_text(json.dumps(report, indent=2))
-    save_atomic(controller_state(controller, env=env_name, trajectory=result["trajectory"], algo=cfg.algo.name,
-                                 model_kwargs=model_kwargs, controller_kwargs=controller.gains(),
-                                 extra={"eval": result, "config": OmegaConf.to_container(cfg, resolve=True)}),
-                out_dir / "checkpoint.pt")
+    if isinstance(controller, LyapunovController):  # the report and the checkpoint are of eq. (19)'s controller
+        report = stability_report(controller, test.rollout, valid=test.valid, true_model=task.true_model(),
+                                  observation_noise=tuple(env_kwargs.get("observation_noise", (0.0, 0.0))))
+        (out_dir / "stability.json").write_text(json.dumps(report, indent=2))
+        save_atomic(controller_state(controller, env=env_name, trajectory=result["trajectory"], algo=cfg.algo.name,
+                                     model_kwargs=model_kwargs, controller_kwargs=controller.gains(),
+                                     extra={"eval": result, "config": OmegaConf.to_container(cfg, resolve=True)}),
+                    out_dir / "checkpoint.pt")
     if cfg.plot:
         _plot(cfg, test, roles, out_dir, test_env.coordinate_names, scored)
     if logger is not None:
@@ -229,6 +236,44 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     result["wall_s"] = time.perf_counter() - started
     (out_dir / "eval.json").write_text(json.dumps(result, indent=2))
     return result
+
+
+def _built(cfg, task, roles, test_env, logger, manual, gain_settings, out_dir):
+    """An algorithm registered by its config alone: ``algo.build`` is a Hydra ``_target_`` (with its own settings)
+    called with the run's plain arguments; it returns ``(controller, summary)``, ``summary`` holding at least
+    ``samples`` (every plant step it took) and ``train_time_s``."""
+    from hydra.utils import instantiate
+
+    build = instantiate(cfg.algo.build, _partial_=True, _convert_="all")
+    controller, summary = build(task=task, roles=roles, env=test_env, total_frames=int(cfg.collector.total_frames),
+                                gains=manual, gain_settings=gain_settings, alpha=_alpha(cfg), seed=int(cfg.seed),
+                                logger=logger, out_dir=out_dir)
+    if "samples" not in summary or "train_time_s" not in summary:
+        raise ValueError(f"algo.build ({cfg.algo.build._target_}) returned a summary without samples/train_time_s.")
+    return controller, summary
+
+
+def _score_rows(task: TrackingTask, test: list[str], rows: dict, seed: int) -> dict:
+    """Every row on the test references. The controllers the plain-tensor loop drives
+    (:class:`~llearn_torchrl.modules.LyapunovController` and those with its ``control`` protocol) share one batched
+    env, copies of the suite side by side; any other policy (a planner) rolls out on a suite env of its own."""
+    references = [task.reference(name) for name in test]
+    looped = {k: c for k, c in rows.items() if hasattr(c, "control")}
+    results = {}
+    if looped:
+        env = task.env(TrajectoryStack(references * len(looped)), batch_size=len(references) * len(looped), **SCORING)
+        env.set_seed(seed)
+        results.update(evaluate_controllers(env, looped, test))
+        env.close()
+    for label, policy in rows.items():
+        if label not in looped:
+            env = task.env(TrajectoryStack(references), batch_size=len(references), **SCORING)
+            env.set_seed(seed)
+            # a policy that acts through a view of the env of its own (levelled RL) brings it as wrap_env
+            results[label] = evaluate_suite(policy.wrap_env(env) if hasattr(policy, "wrap_env") else env, policy,
+                                            names=test)
+            env.close()
+    return results
 
 
 def _scores(metrics: dict) -> dict:
@@ -283,14 +328,19 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
     inertia = cfg.env.paper.inertia_scale if paper else (1.0 if auto_inertia else cfg.env.inertia_scale)
     force = cfg.env.paper.force_scale if paper else cfg.env.get("force_scale")
     model_kwargs = {**_plain(algo.model), "angular": list(task.angular), "energy_scale": float(inertia)}
-    model = make_model(test_env.n_dof, **model_kwargs)
+    device = resolve_device(cfg.get("device", "cpu"))
+    # the torch plants step on the device; a PyBullet one stays on the CPU and hands its observations over (the
+    # CPU path passes no device at all, so its envs are the ones it always built)
+    on_device = {} if device.type == "cpu" else {"device": device}
+    model = make_model(test_env.n_dof, **model_kwargs).to(device)
     workers, systems = int(cfg.env.get("num_workers", 1)), int(cfg.env.get("num_envs", 8))
     if workers < 1 or systems % workers:
         raise ValueError(f"env.num_envs ({systems}) must be a positive multiple of env.num_workers ({workers}).")
     collect_kwargs = {}
     if not paper and cfg.env.get("collection_max_tracking_error") is not None:
         collect_kwargs["max_tracking_error"] = float(cfg.env.collection_max_tracking_error)
-    validation_env = task.env(_suite(task, roles["validation"]), batch_size=len(roles["validation"]), **SCORING)
+    validation_env = task.env(_suite(task, roles["validation"]), batch_size=len(roles["validation"]), **SCORING,
+                              **on_device)
     validation_env.set_seed(cfg.seed + 1)
     identification = _identification_steps(cfg, systems) if auto_inertia or force is None else 0
     iterations, per_batch = _budget(cfg, systems, identification, int(validation_env.horizons.sum()))
@@ -302,12 +352,13 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
         recorder = DatasetRecorder(test_env.control_dt, system=task.true_model(),
                                    coordinate_names=test_env.coordinate_names, angular=task.angular,
                                    metadata={"env": task.name, "algo": cfg.algo.name, "seed": int(cfg.seed)})
-    rule = None if manual else partial(lyapunov_gains, q=_workspace(task, roles["train"]),
+    rule = None if manual else partial(lyapunov_gains, q=_workspace(task, roles["train"]).to(device),
                                        control_dt=test_env.control_dt, **gain_settings)
     initial = manual or rule(model)
-    controller = make_controller(model, test_env, **initial, alpha=_alpha(cfg))
-    build = partial(_wrapped_env, controller, task, roles["train"], systems // workers, collect_kwargs)
-    noise = make_noise(test_env, sigma_init=_noise_sigma(cfg, test_env), total_frames=frames, frames_per_batch=per_batch)
+    controller = make_controller(model, test_env, **initial, alpha=_alpha(cfg)).to(device)
+    build = partial(_wrapped_env, controller, task, roles["train"], systems // workers, {**collect_kwargs, **on_device})
+    noise = make_noise(test_env, sigma_init=_noise_sigma(cfg, test_env), total_frames=frames,
+                       frames_per_batch=per_batch).to(device)
     state = _resume_state(cfg, out_dir)
     done = 0 if state is None else state["collected"]
     collector = None
@@ -317,7 +368,7 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
         collector.set_seed(cfg.seed)
     optimizer = make_optimizer(model, lr=algo.optim.lr, weight_decay=algo.optim.weight_decay)
     loss = DeLaNLoss(model, control_dt=test_env.control_dt, force_scale=1.0 if force is None else force,
-                     **_plain(algo.loss))
+                     **_plain(algo.loss)).to(device)
     # train on the force actually applied (after actuator saturation), which every shipped env reports
     loss.set_keys(action=("next", "u_applied"))
     excitation = None
@@ -329,7 +380,8 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
     per_round = int(cfg.env.paper.updates_per_iteration if paper else algo.updates_per_iteration)
     updates = (iterations + (1 if identification else 0)) * per_round
     trainer = LLearningTrainer(
-        collector=collector, loss_module=loss, replay_buffer=make_replay_buffer(algo.buffer_size, algo.batch_size),
+        collector=collector, loss_module=loss,
+        replay_buffer=make_replay_buffer(algo.buffer_size, algo.batch_size, device=device),
         optimizer=optimizer, lr_scheduler=make_lr_scheduler(
             optimizer, total_updates=updates, warmup_updates=algo.optim.warmup_updates,
             final_fraction=algo.optim.final_lr_fraction),
@@ -337,7 +389,8 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
         updates_per_iteration=per_round, e_min=algo.e_min, grad_clip=algo.optim.grad_clip,
         logger=logger, progress=cfg.progress, noise=noise, on_iteration=_checkpointer(cfg, out_dir),
         select_by=algo.select_by, store_validation=not paper, gain_rule=rule, identification=excitation,
-        calibrate=bool(identification) and auto_inertia, transition_sink=None if recorder is None else recorder.add,
+        calibrate=bool(identification) and auto_inertia,
+        transition_sink=None if recorder is None else lambda data: recorder.add(data.cpu()),
     )
     if state is not None:
         trainer.load_state_dict(state)
@@ -361,29 +414,11 @@ def _modelfree(cfg, task, roles, test_env, manual, gain_settings):
         probe = DeLaNLoss(ModelFree(n), control_dt=test_env.control_dt)
         probe.set_keys(action=("next", "u_applied"))
         scales = estimate_scales(*probe.samples(data[keep]), task.angular)
-        manual = lyapunov_gains(_ConstantInertia(_positive_definite(scales)), torch.zeros(1, n), test_env.control_dt,
+        manual = lyapunov_gains(ConstantInertia.identified(scales), torch.zeros(1, n), test_env.control_dt,
                                 **gain_settings)
         summary = {"samples": steps, "identification_steps": steps, "train_time_s": time.perf_counter() - started,
                    "scales": scales}
     return make_controller(ModelFree(n), test_env, **manual, alpha=_alpha(cfg)), summary
-
-
-def _positive_definite(scales: dict) -> torch.Tensor:
-    """The identified constant inertia with its eigenvalues floored at the inertia scale's 1e-3 (a fit's noise)."""
-    M = torch.tensor(scales["inertia_matrix"], dtype=torch.float64)
-    eig, vec = torch.linalg.eigh(M)
-    return vec @ torch.diag(eig.clamp_min(1e-3 * scales["inertia_scale"])) @ vec.T
-
-
-class _ConstantInertia(torch.nn.Module):
-    """A constant mass matrix: what the model-free run identified, for the gain rule only."""
-
-    def __init__(self, inertia: torch.Tensor) -> None:
-        super().__init__()
-        self.n_dof, self.inertia = inertia.shape[-1], inertia
-
-    def mass_matrix(self, q):
-        return self.inertia.to(q.dtype).expand(*q.shape[:-1], self.n_dof, self.n_dof)
 
 
 def _ablations(cfg, task, controller, trainer, untrained_state, test_env) -> dict:
@@ -424,7 +459,7 @@ def _fit_mlp(cfg, delan, trainer: LLearningTrainer):
     schedule = make_lr_scheduler(optimizer, total_updates=max(trainer.updates, 1), warmup_updates=algo.optim.warmup_updates,
                                  final_fraction=algo.optim.final_lr_fraction)
     for _ in range(trainer.updates):
-        out = loss(trainer.replay_buffer.sample())
+        out = loss(trainer.replay_buffer.sample().cpu())
         optimizer.zero_grad(set_to_none=True)
         out["loss_delan"].backward()
         optimizer.step()
@@ -446,6 +481,7 @@ def _run_baseline(cfg: DictConfig, out_dir: Path, logger, started: float) -> dic
     """``algo=pid|sac|td3|sb3_sac|sb3_td3``: train through ``llearn_torchrl.baselines``, then the same outputs."""
     algo = _plain(cfg.algo)
     name, checkpoint_every = algo.pop("name"), algo.pop("checkpoint_every", 0)
+    algo.pop("level", None), algo.pop("build", None)  # the levelled run's settings (algo.level=true), not this one's
     common = {"env_name": cfg.env.name, "trajectory": cfg.env.trajectory, "env_kwargs": _plain(cfg.env.kwargs) or {},
               "seed": int(cfg.seed), "progress": cfg.progress}
     budget = {"total_frames": int(cfg.collector.total_frames)}  # one sample budget knob for every learner
@@ -509,12 +545,19 @@ def _save_rollout(result, names, out_dir: Path) -> None:
 
 
 _SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "iterations", "iteration", "updates", "collected",
-                 "validation_steps", "identification_steps", "selected_iteration")
+                 "validation_steps", "identification_steps", "selected_iteration",
+                 # algo=sysid / adaptive (llearn_torchrl/baselines): the fit and the adaptation rate chosen
+                 "parameters", "least_squares_physical", "fit_relative_residual", "fit_rank", "adaptation_rate",
+                 "validation_rates",
+                 # algo=mppi: which world model the planner ran on
+                 "world_model", "world_model_parameters")
 
 
 def _settings(group: dict) -> dict:
-    """A config group less how often the run saves: a resumed run may save at another cadence."""
-    return {k: v for k, v in group.items() if k != "checkpoint_every"}
+    """A config group less how often the run saves (a resumed run may save at another cadence) and less the
+    ``algo.build`` node a paper-protocol baseline does not use (its ``resume`` follows the command's; a levelled run
+    checks its own settings)."""
+    return {k: v for k, v in group.items() if k not in ("checkpoint_every", "build")}
 
 
 def _resume_state(cfg: DictConfig, out_dir: Path) -> dict | None:
@@ -572,9 +615,14 @@ def execute(cfg: DictConfig, out_dir: Path) -> dict:
 
 
 @hydra.main(config_path="configs", config_name="config", version_base="1.3")
-def main(cfg: DictConfig) -> dict:
+def main(cfg: DictConfig) -> dict | float:
     result = execute(cfg, Path(HydraConfig.get().runtime.output_dir))
     print(json.dumps({k: v for k, v in result.items() if not isinstance(v, dict)}))
+    if cfg.get("objective") is not None:  # a sweep's score (configs/sweep/): one float of eval.json, e.g. validation.rmse
+        value = OmegaConf.select(OmegaConf.create(result), cfg.objective)
+        if value is None:
+            raise ValueError(f"objective: eval.json has no {cfg.objective!r} (e.g. validation.rmse), expected a number.")
+        return float(value)
     return result
 
 

@@ -1,4 +1,5 @@
 import json
+import math
 import os
 import subprocess
 import sys
@@ -234,3 +235,99 @@ def test_interrupted_sb3_run_keeps_its_progress_log(tmp_path):
     after = logged_steps()
     assert run.summary["samples"] == 144 and after[:len(kept)] == kept
     assert after == sorted(after) and len(set(after)) == len(after) and after[-1] > 96
+
+
+# ---- levelled RL (issue 9): the split protocol through algo.build, residual SAC, the sweep config
+LEVEL_TINY = ["collector.total_frames=400", "algo.frames_per_batch=48", "algo.init_random_frames=48",
+              "algo.batch_size=32", "algo.hidden_sizes=[16]", "env.num_envs=2", "algo.build.validations=1",
+              "env.test_trajectories=[quintic]", "progress=false", "plot=false", "threads=1", "logger=none"]
+
+
+def _ones_view(**kwargs):
+    from llearn_torchrl.baselines.common import LevelledView
+
+    ones = [1.0, 1.0]
+    return LevelledView({"position": ones, "velocity": ones, "acceleration": ones}, **kwargs)
+
+
+def test_levelled_view_sees_the_reference_ahead_and_its_reward_does_not_saturate():
+    from torchrl.envs import TransformedEnv
+
+    env = TransformedEnv(Arm2DOFEnv("sine"), _ones_view(center=[0.0, 1.0], half_range=[5.0, 2.0], lookahead=2,
+                                                        lookahead_stride=3, reward="abs", reward_scale=0.05))
+    td = env.reset()
+    base = env.base_env
+    h = 3 * base.control_dt
+    expected = (base.trajectory(td["time"].double() + h)[0].float() - td["q_ref"]) / h
+    torch.testing.assert_close(td["observation"][14:16], expected)  # the first lookahead point, (q_d(t+h) - q_d) / h
+    nxt = env.step(td.set("action", torch.tensor([1.0, -1.0])))["next"]
+    torch.testing.assert_close(nxt["u_applied"], torch.tensor([5.0, -1.0]))  # u = center + half_range * a
+    # linear in the error: 0.05 rad costs 1 / n per coordinate against 0; the old exp(-e^2/0.5^2) differs by 1 %
+    view = env.transform
+    small = view._error_cost(torch.tensor([[0.05, 0.0]]), 0.05) - view._error_cost(torch.zeros(1, 2), 0.05)
+    assert float(small) == pytest.approx(0.5)
+    view.reward = "log"  # the default: log(1 + |e| / s), as sharp at 0 and bounded in growth
+    assert float(view._error_cost(torch.tensor([[0.05, 0.0]]), 0.05)) == pytest.approx(0.5 * math.log(2.0))
+    # a terminated step is worth staying there forever, so ending the episode never pays
+    lost = nxt.clone().set("terminated", torch.ones(1, dtype=torch.bool))
+    assert float(view._call(lost)["reward"]) == pytest.approx(float(view._call(nxt.clone())["reward"]) / (1 - 0.99))
+
+
+def test_residual_view_adds_the_action_to_the_law():
+    from torchrl.envs import TransformedEnv
+
+    from llearn_torchrl.models import ModelFree
+    from llearn_torchrl.modules import LyapunovController
+
+    law = LyapunovController(ModelFree(2), 20.0, 5.0, action_low=-30, action_high=30)
+    env = TransformedEnv(Arm2DOFEnv("sine"), _ones_view(center=[0.0, 0.0], half_range=[1.0, 1.0], law=law))
+    td = env.reset()
+    td["q"] = td["q"] + 0.1  # off the reference: the law pushes back
+    u_law = law.control(*(td[k] for k in ("q", "qdot", "q_ref", "qdot_ref", "qddot_ref")))[0]
+    applied = env.transform._inv_call(td.clone().set("action", torch.tensor([0.5, -0.5])))["action"]
+    torch.testing.assert_close(applied, u_law + torch.tensor([0.5, -0.5]))
+    assert u_law.abs().min() > 1.0
+
+
+def _check_levelled(result: dict, algo: str) -> None:
+    assert result["protocol"] == "split" and result["algo"] == algo and list(result["test"]) == ["quintic"]
+    assert result["samples"] == result["identification_steps"] + result["collected"] + result["validation_steps"]
+    assert result["samples"] <= 400 and 0 < result["validation_steps"] <= 240 and "rmse" in result["validation"]
+    assert ("law_gains" in result["scales"]) == (algo == "residual_sac")
+
+
+def test_the_rl_sweep_composes_and_scores_on_validation():
+    from _cli import CONFIGS
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
+        cfg = compose("config", overrides=["+env=arm2dof", "algo=sac", "algo.level=true", "+sweep=rl"],
+                      return_hydra_config=True)
+    assert cfg.objective == "validation.rmse" and cfg.protocol == "split" and cfg.hydra.sweeper.n_trials == 20
+    assert {"algo.lr", "algo.batch_size", "algo.tau", "algo.build.reward_scale"} <= set(cfg.hydra.sweeper.params)
+    assert "optuna" in cfg.hydra.sweeper._target_.lower()
+
+
+def test_two_trial_residual_sac_sweep_selects_on_validation_with_every_step_counted(tmp_path, monkeypatch):
+    # each trial is a tiny levelled run end to end (algo.build, split protocol, the test references scored); the
+    # residual one, so the law is under test too (the plain levelled SAC differs only by the LevelledView's center)
+    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")
+    from _cli import CONFIGS
+
+    from llearn_torchrl import train
+
+    # in-process (no new interpreter's imports); --config-path: the package's configs by file, as `python -m` finds them
+    monkeypatch.setattr(sys, "argv", ["train", "--multirun", f"--config-path={CONFIGS}", "+env=arm2dof",
+                                      "algo=residual_sac", "+sweep=rl", *LEVEL_TINY, "hydra.sweeper.n_trials=2",
+                                      "hydra.sweeper.sampler.n_startup_trials=2",
+                                      f"hydra.sweep.dir={tmp_path / 'sweep'}", "hydra/job_logging=disabled",
+                                      "hydra/hydra_logging=disabled"])
+    train.main()
+    best = (tmp_path / "sweep" / "optimization_results.yaml").read_text()
+    trials = [json.loads((d / "eval.json").read_text()) for d in sorted((tmp_path / "sweep").glob("[0-9]*"))]
+    assert len(trials) == 2 and "best_value" in best
+    for trial in trials:
+        _check_levelled(trial, "residual_sac")
+    state = torch.load(next((tmp_path / "sweep").glob("0/checkpoint.pt")), weights_only=False)
+    assert state["kind"] == "levelled_rl" and state["residual"]
+    assert min(t["validation"]["rmse"] for t in trials) == pytest.approx(float(best.split("best_value:")[1].split()[0]))

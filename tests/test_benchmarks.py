@@ -1,4 +1,5 @@
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -82,3 +83,55 @@ def test_table_keeps_recorded_runs_and_rollouts_when_the_run_directories_are_gon
     assert ("llearn", "sine", 10_000, 0) not in todo and ("llearn", "sine", 10_000, 1) not in todo
     assert ("llearn", "sine", 10_000, 2) in todo and ("oracle", "quintic", None, 0) in todo
     assert ("oracle", "sine", None, 0) not in todo and len(todo) == 5  # llearn sine s2, quintic s0-2, oracle quintic
+
+
+def _peer_run(folder: Path, key: str, budget: int, seed: int, samples: int, rmse: dict, **extra) -> None:
+    test = {ref: {"rmse": v, "itae": 10 * v, "diverged": not math.isfinite(v)} for ref, v in rmse.items()}
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / f"{key}-{budget}-s{seed}.json").write_text(json.dumps(
+        {"env": "arm2dof", "seed": seed, "samples": samples, "test": test, "test_trajectories": list(rmse), **extra}))
+
+
+def test_peer_tables_find_the_steps_to_the_oracle_from_a_cache(tmp_path, monkeypatch):
+    """benchmarks/peers.py --render-only on a synthetic cache: the ratios, the 1.1x-oracle budgets, a diverged seed,
+    a row added with --extra-run, and the generated SysID / L-Learning sentence."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import _report
+    import peers
+
+    monkeypatch.setattr(_report, "RESULTS_DIR", tmp_path / "results")
+    monkeypatch.setattr(_report, "RESULTS_MD", tmp_path / "docs" / "results.md")
+    (tmp_path / "docs").mkdir()
+    cache = peers.cache_dir("arm2dof")
+    oracle = {"sine": 0.01, "quintic": 0.001}
+    table = {("sysid", 100): (2.0, 1.05), ("sysid", 250): (1.05, 1.0), ("llearn", 2000): (1.5, 3.0),
+             ("llearn", 5000): (1.08, 1.2), ("modelfree", 10000): (10.0, 20.0)}
+    for seed in range(3):
+        _peer_run(cache, "oracle", 10000, seed, 0, oracle)
+        for (key, budget), ratio in table.items():
+            rmse = {ref: r * oracle[ref] for ref, r in zip(oracle, ratio)}
+            if key == "llearn" and budget == 2000 and seed == 1:
+                rmse["quintic"] = math.inf  # a diverged seed counts as inf: the median is the worse finite one
+            _peer_run(cache, key, budget, seed, budget - 2 if key == "sysid" else budget, rmse)
+    run = tmp_path / "sac"
+    _peer_run(run, "eval", 0, 0, 7000, {"sine": 0.5, "quintic": 0.02}, algo="sac")
+    (run / "eval.json").write_text((run / "eval-0-s0.json").read_text())
+    peers.add_extra_runs("arm2dof", [f"levelled SAC={run}"], quick=False)
+
+    page = peers.render("arm2dof", quick=False)
+    assert page == (tmp_path / "docs" / "results.md").read_text().split("<!-- peers-arm2dof:begin -->\n")[1].split(
+        "\n<!-- peers-arm2dof:end -->")[0]
+    assert (tmp_path / "docs" / "peers-arm2dof.png").stat().st_size > 0
+    assert "| least-squares SysID (structure known) | 250 | 248 | 3 | 0.0105 [0.0105, 0.0105] (1.05x) |" in page
+    assert "| **L-Learning** | 2000 | 2000 | 3, 1 diverged | 0.015 [0.015, 0.015] (1.5x) | 0.003 [0.003, inf] (3x) |" in page
+    assert ("| least-squares SysID (structure known) | 100, 250 | 248 (T = 250) | 248 (T = 250) | <= 98 (T = 100) |"
+            in page)
+    assert "| **L-Learning** | 2000, 5000 | not within budget | 5000 (T = 5000) | not within budget |" in page
+    assert "| levelled SAC | 7000 | 7000 | 1 | 0.5 (50x) | 0.02 (20x) | 31.6 |" in page
+    assert f"- levelled SAC (`algo=sac`): finished runs added with --extra-run from `{run / 'eval.json'}`" in page
+    assert "SysID at its smallest budget (98 plant steps) is lower than L-Learning at its largest (5000) on ['quintic']" in page
+    assert ("- sine: the lowest median RMSE of any method at any budget is least-squares SysID (structure known)'s at "
+            "T = 250 (0.0105, 1.05x the oracle's); within 5% of it: L-Learning." in page)
+    assert "| oracle (true model, its own gains) | - | 0 | 3 |" in page
+    assert "Not run yet" in page and "adaptive T=10000 (0 of 3 seeds)" in page
+    assert "L-Learning at T = 10000: not included (protocol-arm2dof.json is missing)" in page

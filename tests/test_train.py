@@ -201,7 +201,9 @@ def test_training_improves_tracking_and_its_log_round_trips_through_the_fit(tmp_
 
     The run's log (``save_dataset=true``: every plant step in the format of docs/data.md) then goes through the
     offline fit and drives a controller with the rule's gains: logs -> fit -> controller, end to end. Measured here
-    on the chirp: 2.6x the same-gains oracle and 9x better than no model, from 1,600 logged training samples."""
+    on the chirp (2026-12-17, the arm's training family spanning +-1.3 rad): 1.7x the run's own online-trained model,
+    4.3x the same-gains oracle and 5.8x better than no model, from 1,600 logged training samples and 1,500 updates
+    (the bound on the oracle was 4x while the family spanned +-1 rad, where the same samples lay denser)."""
     from llearn_torchrl.data import load_dataset
     from llearn_torchrl.evaluation import evaluate_controllers
     from llearn_torchrl.fit import _workspace, fit_model, load_fitted_controller, save_model
@@ -219,7 +221,7 @@ def test_training_improves_tracking_and_its_log_round_trips_through_the_fit(tmp_
 
     log = load_dataset(tmp_path / "dataset.npz")
     assert len(log) == result["samples"] == 2000 and log.has_ground_truth
-    fit = fit_model(log, updates=600, progress=False)
+    fit = fit_model(log, updates=1500, progress=False)
     assert fit.metrics["torque_mse"] * 10 < fit.metrics["untrained_torque_mse"]
     save_model(tmp_path / "model.pt", fit.model, fit.model_kwargs, extra={"workspace": _workspace(fit.train)})
     env = make_env("arm2dof", TrajectoryStack([reference("arm2dof", "chirp")] * 3), batch_size=3)
@@ -228,7 +230,9 @@ def test_training_improves_tracking_and_its_log_round_trips_through_the_fit(tmp_
     rows = {"fitted": fitted, "oracle": make_controller(TwoLinkArm(), env, **gains),
             "none": make_controller(ModelFree(2), env, **gains)}
     scores = {k: v.metrics["chirp"]["rmse"] for k, v in evaluate_controllers(env, rows, ["chirp"]).items()}
-    assert scores["fitted"] < 4 * scores["oracle"] and 3 * scores["fitted"] < scores["none"], scores
+    online = result["test"]["chirp"]["rmse"]
+    assert scores["fitted"] < 2.5 * online and scores["fitted"] < 6 * scores["oracle"], (scores, online)
+    assert 3 * scores["fitted"] < scores["none"], scores
 
 
 def test_an_oracle_run_writes_its_rollouts_as_a_dataset(tmp_path):

@@ -10,6 +10,10 @@ protocol: split      # split: train / validation / test references never mixed, 
 progress: true       # progress bar on stderr
 plot: true           # write tracking.png (Fig. 3 / Fig. 4 style) and tracking_test.png
 threads: 1           # torch intra-op threads (1 is fastest for these small networks on a 2-core machine)
+device: cpu          # cpu | cuda | auto (cuda where torch.cuda.is_available(), else cpu): the DeLaN, its loss, the
+                     # controller, the replay buffer and the torch plants (arm2dof, planar) train there; PyBullet
+                     # plants (crazyflie, iiwa) simulate on the CPU and hand their observations over. Scoring,
+                     # ablations and reports run on the CPU afterwards.
 checkpoint_interval: 1  # write state.pt (atomically) every N iterations; 0 = never (baselines: on/off, algo.checkpoint_every sets when)
 resume: false        # continue the run in hydra.run.dir from its state.pt (same overrides)
 save_dataset: false  # write dataset.npz in the format of docs/data.md: every plant step of an L-Learning run, the

@@ -47,8 +47,10 @@ def arm_trajectory(name: str, *, batch_size=(), **overrides) -> Trajectory:
     Training and validation (never scored):
 
     * ``random_sine``: a :class:`~llearn_torchrl.envs.RandomMultiSine` family, 5 s members of three sines per joint
-      between 0.3 and 3 rad/s, excursions up to 1 rad about offsets in ``[-0.3, 0.3]``, one member per system
-      (``batch_size``), redrawn at every episode start.
+      between 0.3 and 3 rad/s, excursions up to 0.6 rad about offsets in ``[-1.3, 1.3]`` per joint, one member per
+      system (``batch_size``), redrawn at every episode start. The offsets span the arm's working range (about
+      +-1 rad) with a margin, because a learned model is least accurate where its data thin out: with offsets in
+      ``[-1, 1]`` the data were sparse near the quintic's goal, and so was the model (docs/results.md, commentary).
     * ``validation_sine``: one fixed member of the same family drawn with another seed (1000).
 
     Keyword overrides replace a reference's defaults (e.g. ``amplitude=0.3`` or ``goal=[1.0, 0.5]``).
@@ -72,7 +74,7 @@ def arm_trajectory(name: str, *, batch_size=(), **overrides) -> Trajectory:
     if name == "fast_sine":
         return SmoothStart(SineTrajectory(**{"amplitude": 0.6, "frequency": [2.0, 3.0], "duration": 10.0, **overrides}), 1.0)
     family = {"n_dof": 2, "duration": 5.0, "amplitude": 0.6, "frequency": (0.3, 3.0), "components": 3,
-              "offset": (-1.0, 1.0), "ramp_time": 1.0}
+              "offset": (-1.3, 1.3), "ramp_time": 1.0}
     if name == "random_sine":
         return RandomMultiSine(**{**family, "batch_size": batch_size, **overrides})
     if name == "validation_sine":

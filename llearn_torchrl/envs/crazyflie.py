@@ -321,6 +321,7 @@ class CrazyflieEnv(PyBulletClients, TrackingEnvBase):
     """
 
     coordinate_names = ("roll", "pitch", "yaw")
+    host_simulation = True  # PyBullet: the state stays on the CPU, observations move to ``device``
 
     def __init__(
         self,

@@ -122,7 +122,7 @@ class RigidBodyTrackingEnv(TrackingEnvBase):
         super().__init__(trajectory, -limit, limit, control_dt=control_dt, **kwargs)
         self.system = system
         self.substeps = int(substeps)
-        self.friction = torch.as_tensor(friction, dtype=self.dtype).expand(self.n_dof).clone()
+        self.friction = torch.as_tensor(friction, dtype=self.dtype).expand(self.n_dof).to(self._sim_device, copy=True)
         self._frictionless = bool((self.friction == 0).all())  # skips two ops in each of the 20 evaluations a step
 
     def _extra_observations(self):

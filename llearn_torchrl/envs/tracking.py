@@ -61,6 +61,9 @@ class TrackingEnvBase(EnvBase):
 
     batch_locked = True
     coordinate_names: tuple[str, ...] | None = None
+    #: a simulator outside torch (PyBullet) keeps its state on the CPU whatever ``device`` is: :meth:`measure` and
+    #: :meth:`advance` move what crosses the boundary, so the policy sees ``device`` tensors either way
+    host_simulation: bool = False
 
     def __init__(
         self,
@@ -85,7 +88,8 @@ class TrackingEnvBase(EnvBase):
         self.n_dof = trajectory.n_dof
         self.control_dt = float(control_dt)
         self.dtype = dtype
-        self._steps = torch.zeros((*self.batch_size, 1), dtype=torch.long)
+        self._sim_device = torch.device("cpu") if self.host_simulation or self.device is None else self.device
+        self._steps = torch.zeros((*self.batch_size, 1), dtype=torch.long, device=self._sim_device)
         self.trajectory = trajectory
         self.reward_scales = tuple(float(s) for s in reward_scales)
         self.reward_weights = tuple(float(w) for w in reward_weights)
@@ -101,8 +105,8 @@ class TrackingEnvBase(EnvBase):
             raise ValueError(f"action limits: expected low < high, got low={low.tolist()}, high={high.tolist()}.")
         self._make_specs(low, high)
         shape = (*self.batch_size, self.n_dof)
-        self._q = torch.zeros(shape, dtype=dtype)
-        self._qdot = torch.zeros(shape, dtype=dtype)
+        self._q = torch.zeros(shape, dtype=dtype, device=self._sim_device)
+        self._qdot = torch.zeros(shape, dtype=dtype, device=self._sim_device)
 
     # ------------------------------------------------------------- reference
     @property
@@ -122,7 +126,7 @@ class TrackingEnvBase(EnvBase):
         self._trajectory = trajectory
         steps = torch.round(trajectory.durations() / self.control_dt).to(torch.long)
         #: control steps of each system's episode ([*B, 1]); ``horizon`` is the longest
-        self.horizons = steps.expand(self.batch_size).unsqueeze(-1).clone()
+        self.horizons = steps.expand(self.batch_size).unsqueeze(-1).to(self._sim_device, copy=True)
         self.horizon = int(self.horizons.max()) if self.horizons.numel() else int(steps.max())
 
     # ------------------------------------------------------------------ specs
@@ -157,7 +161,8 @@ class TrackingEnvBase(EnvBase):
 
     def _initial_state(self, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(q, qdot)`` for the ``mask.sum()`` systems being reset: at rest at their reference's start ``q_ref(0)``."""
-        q0 = self.trajectory(torch.zeros((*self.batch_size, 1), dtype=torch.float64))[0].to(self.dtype)
+        q0 = self.trajectory(torch.zeros((*self.batch_size, 1), dtype=torch.float64, device=self._sim_device))[0]
+        q0 = q0.to(self.dtype)
         q0 = q0.expand(*self.batch_size, self.n_dof)[mask]
         return q0, torch.zeros_like(q0)
 
@@ -174,10 +179,17 @@ class TrackingEnvBase(EnvBase):
         # Copies: the state is updated in place at reset, which must not rewrite data already handed out.
         q, qdot = self._q.clone(), self._qdot.clone()
         sq, sqd = self.observation_noise
-        if sq > 0 or sqd > 0:
-            q = q + sq * torch.randn(q.shape, generator=self._rng, dtype=q.dtype)
-            qdot = qdot + sqd * torch.randn(qdot.shape, generator=self._rng, dtype=q.dtype)
-        return {"q": q, "qdot": qdot, "q_ref": q_ref, "qdot_ref": qdot_ref, "qddot_ref": qddot_ref, "time": time}
+        if sq > 0 or sqd > 0:  # drawn on the CPU generator: the same noise on every device
+            q = q + sq * torch.randn(q.shape, generator=self._rng, dtype=q.dtype).to(q.device)
+            qdot = qdot + sqd * torch.randn(qdot.shape, generator=self._rng, dtype=q.dtype).to(q.device)
+        return self._to_device(
+            {"q": q, "qdot": qdot, "q_ref": q_ref, "qdot_ref": qdot_ref, "qddot_ref": qddot_ref, "time": time})
+
+    def _to_device(self, tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """A host simulator's tensors on the env's ``device`` (a no-op where the simulation runs there)."""
+        if self.device is None or self._sim_device == self.device:
+            return tensors
+        return {k: v.to(self.device) for k, v in tensors.items()}
 
     def _observe(self, extra: dict | None = None) -> TensorDict:
         out = self.measure()
@@ -191,11 +203,11 @@ class TrackingEnvBase(EnvBase):
     def reset_systems(self, mask: torch.Tensor | None = None) -> None:
         """Start the episode of the systems in ``mask`` (``[*B]``, default all): a family reference draws new
         members for them, and they start at rest at their reference's ``q_ref(0)`` (:meth:`_initial_state`)."""
-        if mask is None:
-            mask = torch.ones(self.batch_size, dtype=torch.bool)
+        mask = torch.ones(self.batch_size, dtype=torch.bool) if mask is None else mask
         if not mask.any():
             return
-        self.trajectory.resample(mask, self._rng)
+        self.trajectory.resample(mask.cpu(), self._rng)  # references hold their parameters on the CPU
+        mask = mask.to(self._sim_device)
         q0, qdot0 = self._initial_state(mask)
         self._q[mask] = q0.to(self.dtype)
         self._qdot[mask] = qdot0.to(self.dtype)
@@ -207,9 +219,9 @@ class TrackingEnvBase(EnvBase):
         if mask is not None:
             mask = mask.reshape(*self.batch_size, -1).any(-1)
         self.reset_systems(mask)
-        zeros = lambda d: torch.zeros((*self.batch_size, d), dtype=self.dtype)  # noqa: E731
+        zeros = lambda d: torch.zeros((*self.batch_size, d), dtype=self.dtype, device=self.device)  # noqa: E731
         out = self._observe({"u_applied": zeros(self.n_dof), **{k: zeros(d) for k, d in self._extra_observations().items()}})
-        false = torch.zeros((*self.batch_size, 1), dtype=torch.bool)
+        false = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
         out.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
         return out
 
@@ -227,8 +239,8 @@ class TrackingEnvBase(EnvBase):
         """
         if u.shape[-1] != self.n_dof:
             raise ValueError(f"action: expected {self.n_dof} generalised forces per system, got shape {tuple(u.shape)}.")
-        u = torch.nan_to_num(u.to(self.dtype), nan=0.0)
-        u = torch.maximum(torch.minimum(u, self.action_high), self.action_low)
+        u = torch.nan_to_num(u.to(self._sim_device, self.dtype), nan=0.0)
+        u = torch.maximum(torch.minimum(u, self.action_high.to(u.device)), self.action_low.to(u.device))
         extra = {"u_applied": u, **(self._simulate(u) or {})}
         self._steps += 1
         diverged = ~(torch.isfinite(self._q).all(-1) & torch.isfinite(self._qdot).all(-1))
@@ -243,7 +255,8 @@ class TrackingEnvBase(EnvBase):
             time = self._steps.to(self.dtype) * self.control_dt
             lost = ((self.trajectory(time)[0] - self._q).abs() > self.max_tracking_error).any(-1, keepdim=True)
             terminated = terminated | lost
-        return extra, terminated, self._steps >= self.horizons
+        flags = self._to_device({"terminated": terminated, "truncated": self._steps >= self.horizons})
+        return self._to_device(extra), flags["terminated"], flags["truncated"]
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         extra, terminated, truncated = self.advance(tensordict.get("action"))

@@ -67,8 +67,9 @@ class Trajectory:
     def __call__(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         if t.shape[-1:] != (1,):
             raise ValueError(f"Trajectory expects times of shape [*B, 1], got {tuple(t.shape)}.")
-        q, qd, qdd = self.evaluate(t.to(F64))
-        return q.to(t.dtype), qd.to(t.dtype), qdd.to(t.dtype)
+        # evaluated on the CPU, where the references keep their parameters, and handed back on t's device
+        q, qd, qdd = self.evaluate(t.to("cpu", F64))
+        return q.to(t.device, t.dtype), qd.to(t.device, t.dtype), qdd.to(t.device, t.dtype)
 
     def evaluate(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(q_d, qdot_d, qddot_d)`` at float64 times ``t`` of shape ``[*B, 1]``, each ``[*B, n_dof]``."""

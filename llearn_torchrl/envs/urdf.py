@@ -379,6 +379,8 @@ class URDFArmEnv(PyBulletClients, TrackingEnvBase):
         >>> env.close()
     """
 
+    host_simulation = True  # PyBullet: the state stays on the CPU, observations move to ``device``
+
     def __init__(
         self,
         urdf_path: str | Path,

@@ -45,7 +45,61 @@ class ModelFree(LagrangianSystem):
         return torch.zeros_like(q)
 
 
-class InverseDynamicsMLP(nn.Module):
+class NormalisedMLP(nn.Module):
+    r"""The black-box models' common body: an MLP on ``(sin q_a, cos q_a, q_l, qdot / s_v, x / s_x)``, the third input
+    ``x`` the acceleration (inverse dynamics) or the force (forward dynamics), per-coordinate scales fixed from data by
+    :meth:`set_scales`. Subclasses name the third input and the output's scale."""
+
+    #: the third input's scale buffer and the output's
+    input_scale, output_scale = "acceleration_scale", "force_scale"
+
+    def __init__(self, n_dof: int, hidden_sizes: Sequence[int] = (64, 64), angular: bool | Sequence[bool] = True,
+                 activation: str = "tanh") -> None:
+        super().__init__()
+        name = type(self).__name__
+        acts = {"tanh": nn.Tanh, "softplus": nn.Softplus}
+        if activation not in acts:
+            raise ValueError(f"{name}: unknown activation {activation!r}, expected one of {sorted(acts)}.")
+        angular = [bool(angular)] * n_dof if isinstance(angular, bool) else [bool(a) for a in angular]
+        if len(angular) != n_dof:
+            raise ValueError(f"{name}: expected {n_dof} entries in angular, got {len(angular)}.")
+        self.n_dof, self.hidden_sizes, self.activation = int(n_dof), tuple(int(h) for h in hidden_sizes), activation
+        self.register_buffer("angular", torch.tensor(angular))
+        sizes = (self.n_features(n_dof, angular), *self.hidden_sizes, n_dof)
+        layers: list[nn.Module] = []
+        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+            layers.append(nn.Linear(a, b))
+            if i < len(sizes) - 2:
+                layers.append(acts[activation]())
+        self.net = nn.Sequential(*layers)
+        for buffer in ("velocity_scale", "acceleration_scale", "force_scale"):
+            self.register_buffer(buffer, torch.ones(n_dof))
+
+    @staticmethod
+    def n_features(n_dof: int, angular: Sequence[bool]) -> int:
+        return n_dof + sum(angular) + 2 * n_dof
+
+    def set_scales(self, *, velocity=None, acceleration=None, force=None) -> None:
+        """Input and output normalisation (per coordinate or scalar, all positive)."""
+        for name, value in (("velocity_scale", velocity), ("acceleration_scale", acceleration), ("force_scale", force)):
+            if value is not None:
+                v = torch.as_tensor(value, dtype=torch.float32).expand(self.n_dof)
+                if not (torch.isfinite(v).all() and (v > 0).all()):
+                    raise ValueError(f"{type(self).__name__}: {name} must be finite and positive, got {v.tolist()}.")
+                getattr(self, name).copy_(v)
+
+    def normalised(self, q, qdot, x) -> torch.Tensor:
+        """The network's output, in units of the output's scale."""
+        a = self.angular
+        features = torch.cat([torch.sin(q[..., a]), torch.cos(q[..., a]), q[..., ~a],
+                              qdot / self.velocity_scale.to(q.dtype), x / getattr(self, self.input_scale).to(q.dtype)], -1)
+        return self.net(features)
+
+    def _scaled(self, q, qdot, x) -> torch.Tensor:
+        return self.normalised(q, qdot, x) * getattr(self, self.output_scale).to(q.dtype)
+
+
+class InverseDynamicsMLP(NormalisedMLP):
     r"""A black-box inverse-dynamics model :math:`u = s_u \odot f_\theta(x)`, an MLP on normalised inputs.
 
     The input is ``(sin q_a, cos q_a, q_l, qdot / s_v, qddot / s_a)`` (angles as in :class:`DeLaN`), the output is
@@ -65,32 +119,6 @@ class InverseDynamicsMLP(nn.Module):
         torch.Size([5, 2])
     """
 
-    def __init__(self, n_dof: int, hidden_sizes: Sequence[int] = (64, 64), angular: bool | Sequence[bool] = True,
-                 activation: str = "tanh") -> None:
-        super().__init__()
-        acts = {"tanh": nn.Tanh, "softplus": nn.Softplus}
-        if activation not in acts:
-            raise ValueError(f"InverseDynamicsMLP: unknown activation {activation!r}, expected one of {sorted(acts)}.")
-        angular = [bool(angular)] * n_dof if isinstance(angular, bool) else [bool(a) for a in angular]
-        if len(angular) != n_dof:
-            raise ValueError(f"InverseDynamicsMLP: expected {n_dof} entries in angular, got {len(angular)}.")
-        self.n_dof, self.hidden_sizes, self.activation = int(n_dof), tuple(int(h) for h in hidden_sizes), activation
-        self.register_buffer("angular", torch.tensor(angular))
-        sizes = (self.n_features(n_dof, angular), *self.hidden_sizes, n_dof)
-        layers: list[nn.Module] = []
-        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
-            layers.append(nn.Linear(a, b))
-            if i < len(sizes) - 2:
-                layers.append(acts[activation]())
-        self.net = nn.Sequential(*layers)
-        self.register_buffer("velocity_scale", torch.ones(n_dof))
-        self.register_buffer("acceleration_scale", torch.ones(n_dof))
-        self.register_buffer("force_scale", torch.ones(n_dof))
-
-    @staticmethod
-    def n_features(n_dof: int, angular: Sequence[bool]) -> int:
-        return n_dof + sum(angular) + 2 * n_dof
-
     @classmethod
     def matching(cls, model: nn.Module, **kwargs) -> InverseDynamicsMLP:
         """An MLP with as many hidden layers as ``model``'s networks and the width that matches its parameter count."""
@@ -105,21 +133,9 @@ class InverseDynamicsMLP(nn.Module):
         width = min(range(1, 4097), key=lambda w: abs(count(w) - target))
         return cls(n, hidden_sizes=(width,) * layers, angular=angular, **kwargs)
 
-    def set_scales(self, *, velocity=None, acceleration=None, force=None) -> None:
-        """Input and output normalisation (per coordinate or scalar, all positive)."""
-        for name, value in (("velocity_scale", velocity), ("acceleration_scale", acceleration), ("force_scale", force)):
-            if value is not None:
-                v = torch.as_tensor(value, dtype=torch.float32).expand(self.n_dof)
-                if not (torch.isfinite(v).all() and (v > 0).all()):
-                    raise ValueError(f"InverseDynamicsMLP: {name} must be finite and positive, got {v.tolist()}.")
-                getattr(self, name).copy_(v)
-
     def inverse_dynamics(self, q, qdot, qddot, method: str | None = None) -> torch.Tensor:
         """``u = f(q, qdot, qddot)``; ``method`` is accepted for :class:`~llearn_torchrl.objectives.DeLaNLoss`."""
-        a = self.angular
-        x = torch.cat([torch.sin(q[..., a]), torch.cos(q[..., a]), q[..., ~a],
-                       qdot / self.velocity_scale.to(q.dtype), qddot / self.acceleration_scale.to(q.dtype)], -1)
-        return self.net(x) * self.force_scale.to(q.dtype)
+        return self._scaled(q, qdot, qddot)
 
     def tracking_force(self, q, qdot, qdot_r, qddot_r) -> torch.Tensor:
         """The inverse model at the reference acceleration, :math:`f(q, \\dot q, \\ddot q_r)`."""

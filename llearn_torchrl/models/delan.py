@@ -177,9 +177,18 @@ class DeLaN(LagrangianSystem):
         return self.energy_scale * self._run(self.potential_net, self._features(q, False)[0], None)[0].squeeze(-1)
 
     def lagrangian(self, q: torch.Tensor, qdot: torch.Tensor) -> torch.Tensor:
-        r""":math:`\hat L = \tfrac12 \dot q^\top \hat D(q) \dot q - \hat P(q)` (eq. 9), ``[*B]``."""
-        D = self.mass_matrix(q)
-        return 0.5 * (qdot.unsqueeze(-2) @ D @ qdot.unsqueeze(-1)).squeeze(-1).squeeze(-1) - self.potential(q)
+        r""":math:`\hat L = \tfrac12 \dot q^\top \hat D(q) \dot q - \hat P(q)` (eq. 9), ``[*B]``.
+
+        Evaluated as :math:`s\,(\tfrac12 (\lVert \hat R^\top \dot q \rVert^2 + \epsilon \lVert \dot q \rVert^2)
+        - \hat P_{net})` on features computed once: the Hessian path differentiates this function twice, so every
+        op saved here is saved three times in a training step.
+        """
+        x, _ = self._features(q, False)
+        R, _ = self._factor(x, None)
+        v = (qdot.unsqueeze(-2) @ R).squeeze(-2)  # (R^T qdot)^T
+        potential = self._run(self.potential_net, x, None)[0].squeeze(-1)
+        kinetic = 0.5 * (v.square().sum(-1) + self.epsilon * qdot.square().sum(-1))
+        return self.energy_scale * (kinetic - potential)
 
     def terms(self, q: torch.Tensor, qdot: torch.Tensor):
         r"""Structured path: ``(D, C, G)`` of eq. (4) from the networks' forward-mode Jacobians.
@@ -207,18 +216,15 @@ class DeLaN(LagrangianSystem):
         r"""The generalised force :math:`\hat u` that produces ``qddot`` at ``(q, qdot)`` (eq. 11).
 
         ``method="structured"`` computes :math:`\hat D \ddot q + \hat C \dot q + \hat G`;
-        ``method="hessian"`` evaluates eq. (11) literally with ``torch.func`` Hessians of :math:`\hat L`:
+        ``method="hessian"`` evaluates eq. (11) literally with ``torch.func`` derivatives of :math:`\hat L`:
         :math:`\partial^2_{\dot q} \hat L \, \ddot q + \partial_q \partial_{\dot q} \hat L \, \dot q
-        - \partial_q \hat L`.
+        - \partial_q \hat L` (see :meth:`_inverse_dynamics_hessian`).
         """
         if method == "structured":
             return self._inverse_dynamics_structured(q, qdot, qddot)
         if method != "hessian":
             raise ValueError(f"inverse_dynamics: unknown method {method!r}, expected 'structured' or 'hessian'.")
-        batch = q.shape[:-1]
-        flat = lambda x: x.reshape(-1, self.n_dof)  # noqa: E731
-        u = vmap(self._inverse_dynamics_single)(flat(q), flat(qdot), flat(qddot))
-        return u.reshape(*batch, self.n_dof)
+        return self._inverse_dynamics_hessian(q, qdot, qddot)
 
     def _inverse_dynamics_structured(self, q, qdot, qddot):
         r""":math:`\hat D \ddot q + \hat C \dot q + \hat G` without forming :math:`\partial \hat D / \partial q`.
@@ -241,14 +247,30 @@ class DeLaN(LagrangianSystem):
         _, jP = self._run(self.potential_net, x, jx, value=False)
         return self.energy_scale * (inertial_force + coriolis_force + jP.squeeze(-1).movedim(0, -1))
 
+    def _inverse_dynamics_hessian(self, q, qdot, qddot):
+        r"""Eq. (11) as one Hessian-vector product of :math:`\hat L`, reverse mode over reverse mode, on the whole batch.
+
+        The first two terms of eq. (11) are the :math:`\dot q` rows of the Hessian of :math:`\hat L(q, \dot q)`
+        applied to :math:`(\dot q, \ddot q)`; the Hessian is symmetric, so they are the gradient in :math:`\dot q`
+        of :math:`\partial_q \hat L \cdot \dot q' + \partial_{\dot q} \hat L \cdot \ddot q` with the direction
+        :math:`(\dot q', \ddot q)` held constant — no :math:`n \times n` Hessian, and :math:`\partial_q \hat L` comes
+        out of the same inner gradient. Samples are independent, so the gradient of the batch sum is the per-sample
+        gradient without ``vmap``. Reverse over reverse rather than ``jacfwd`` over ``grad``: cheaper (docs/performance.md), and
+        ``torch.compile`` traces it (``jacfwd`` over ``grad`` in ``vmap`` fails in fake-tensor propagation on
+        ``_fw_primal``).
+        """
+        def energy(q_, qdot_):
+            return self.lagrangian(q_, qdot_).sum()
+
+        def directional(q_, qdot_):
+            dL_dq, dL_dqdot = grad(energy, argnums=(0, 1))(q_, qdot_)
+            return (dL_dq * qdot).sum() + (dL_dqdot * qddot).sum(), dL_dq
+
+        d_dt_dL_dqdot, dL_dq = grad(directional, argnums=1, has_aux=True)(q, qdot)
+        return d_dt_dL_dqdot - dL_dq
+
     def _lagrangian_single(self, q, qdot):
         return self.lagrangian(q.unsqueeze(0), qdot.unsqueeze(0)).squeeze(0)
-
-    def _inverse_dynamics_single(self, q, qdot, qddot):
-        dL_dqdot = grad(self._lagrangian_single, argnums=1)
-        hess_qdot, cross = jacfwd(dL_dqdot, argnums=(1, 0))(q, qdot)  # d2L/dqdot2, d2L/(dqdot dq)
-        dL_dq = grad(self._lagrangian_single, argnums=0)(q, qdot)
-        return hess_qdot @ qddot + cross @ qdot - dL_dq
 
     def terms_from_lagrangian(self, q: torch.Tensor, qdot: torch.Tensor):
         r"""Proposition 1 literally: ``(D, C, G)`` from ``torch.func`` derivatives of :math:`\hat L` (eqs. 13-15).

@@ -18,6 +18,21 @@ from llearn_torchrl.modules.controller import LyapunovController
 from llearn_torchrl.modules.exploration import AnnealedGaussianNoise
 from llearn_torchrl.systems import LagrangianSystem
 
+DEVICES = ("cpu", "cuda", "auto")
+
+
+def resolve_device(device: str | torch.device = "cpu") -> torch.device:
+    """The config's ``device``: ``cpu``, ``cuda`` (or ``cuda:N``), or ``auto`` (CUDA when available, else the CPU)."""
+    name = str(device)
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.split(":")[0] not in DEVICES:
+        raise ValueError(f"device: expected one of {list(DEVICES)} (or cuda:N), got {name!r}.")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device={name}: this torch ({torch.__version__}) sees no CUDA device; use device=cpu, "
+                         "or device=auto to take a GPU only where there is one.")
+    return torch.device(name)
+
 
 def make_controller(
     model: LagrangianSystem, env: EnvBase, *, Lambda, H, A=None, alpha=(5.0, 0.1, 1.0)
@@ -86,10 +101,11 @@ def make_collector(env: EnvBase | Callable[[], EnvBase], controller: LyapunovCon
                               weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=False)})
 
 
-def make_replay_buffer(size: int, batch_size: int) -> TensorDictReplayBuffer:
-    """Uniform replay (the prioritised buffer's C++ extension does not load with torch 2.13)."""
+def make_replay_buffer(size: int, batch_size: int, device: str | torch.device = "cpu") -> TensorDictReplayBuffer:
+    """Uniform replay (the prioritised buffer's C++ extension does not load with torch 2.13), stored on ``device``
+    (the loss's: a sampled batch then needs no copy)."""
     return TensorDictReplayBuffer(
-        storage=LazyTensorStorage(size), sampler=RandomSampler(), batch_size=batch_size,
+        storage=LazyTensorStorage(size, device=device), sampler=RandomSampler(), batch_size=batch_size,
     )
 
 

@@ -82,10 +82,7 @@ def estimate_scales(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor, u:
     """
     q, qdot, qddot, u = (x.reshape(-1, x.shape[-1]).to(torch.float64) for x in (q, qdot, qddot, u))
     n = q.shape[-1]
-    angular = torch.ones(n, dtype=torch.bool) if angular is None else torch.as_tensor(angular, dtype=torch.bool)
-    X = torch.cat([qddot, torch.ones_like(q[:, :1]), qdot, torch.sin(q[:, angular]), torch.cos(q[:, angular]),
-                   q[:, ~angular]], -1)
-    coef = torch.linalg.lstsq(X, u).solution  # [features, n]
+    coef = torch.linalg.lstsq(constant_inertia_features(q, qdot, qddot, angular), u).solution  # [features, n]
     M = coef[:n].T
     M = 0.5 * (M + M.T)
     eig = torch.linalg.eigvalsh(M)
@@ -103,4 +100,42 @@ def estimate_scales(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor, u:
     }
 
 
-__all__ = ["estimate_scales", "excite"]
+def constant_inertia_features(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor,
+                              angular: torch.Tensor | None = None) -> torch.Tensor:
+    r"""The regressors of :func:`estimate_scales`' least-squares fit of a constant-inertia model,
+    :math:`(\ddot q, 1, \dot q, \sin q_a, \cos q_a, q_l)` (``q_a`` the angular coordinates, ``q_l`` the others)."""
+    n = q.shape[-1]
+    angular = torch.ones(n, dtype=torch.bool) if angular is None else torch.as_tensor(angular, dtype=torch.bool)
+    return torch.cat([qddot, torch.ones_like(q[..., :1]), qdot, torch.sin(q[..., angular]), torch.cos(q[..., angular]),
+                      q[..., ~angular]], -1)
+
+
+class ConstantInertia(torch.nn.Module):
+    """A plant's identified constant mass matrix, for the gain rule only (:func:`~llearn_torchrl.modules.lyapunov_gains`
+    reads ``mass_matrix``): what the model-free law and the peers that start from no model know of the plant.
+
+    :meth:`identified` builds it from :func:`estimate_scales`' ``inertia_matrix`` with the eigenvalues floored at
+    1e-3 of the inertia scale (a fit's noise can leave one near zero or negative).
+
+    Examples:
+        >>> import torch
+        >>> scales = {"inertia_matrix": [[2.0, 0.1], [0.1, -0.01]], "inertia_scale": 1.0}
+        >>> ConstantInertia.identified(scales).mass_matrix(torch.zeros(3, 2)).shape
+        torch.Size([3, 2, 2])
+    """
+
+    def __init__(self, inertia: torch.Tensor) -> None:
+        super().__init__()
+        self.n_dof, self.inertia = inertia.shape[-1], inertia
+
+    @classmethod
+    def identified(cls, scales: dict) -> ConstantInertia:
+        M = torch.tensor(scales["inertia_matrix"], dtype=torch.float64)
+        eig, vec = torch.linalg.eigh(0.5 * (M + M.T))
+        return cls(vec @ torch.diag(eig.clamp_min(1e-3 * scales["inertia_scale"])) @ vec.T)
+
+    def mass_matrix(self, q):
+        return self.inertia.to(q.dtype).expand(*q.shape[:-1], self.n_dof, self.n_dof)
+
+
+__all__ = ["ConstantInertia", "constant_inertia_features", "estimate_scales", "excite"]

@@ -20,3 +20,34 @@ policy_delay: 2            # critic updates per actor (and target) update
 exploration_noise: 0.1     # Gaussian exploration noise std during collection, in [-1, 1] action units (constant)
 loss_function: l2          # critic regression loss: l2 | smooth_l1 | l1
 grad_clip: null            # max gradient norm, or null
+# ---- the levelled setting (docs/baselines.md, "Levelled RL"): algo.level=true trains under protocol=split through
+# algo.build with the agent settings above (see sac.yaml for the fields); level=false is the paper-protocol run.
+level: false
+build:
+  _target_: llearn_torchrl.baselines.levelled.build_rl
+  algo: ${algo.name}
+  residual: false
+  agent: {hidden_sizes: "${algo.hidden_sizes}", activation: "${algo.activation}", lr: "${algo.lr}", gamma: "${algo.gamma}",
+          tau: "${algo.tau}", policy_noise: "${algo.policy_noise}", noise_clip: "${algo.noise_clip}",
+          policy_delay: "${algo.policy_delay}", loss_function: "${algo.loss_function}", grad_clip: "${algo.grad_clip}"}
+  exploration: 0.05        # the exploration noise's std, in units of the sized half range
+  num_envs: ${env.num_envs}
+  frames_per_batch: ${algo.frames_per_batch}
+  init_random_frames: ${algo.init_random_frames}
+  utd_ratio: ${algo.utd_ratio}
+  batch_size: ${algo.batch_size}
+  buffer_size: ${algo.buffer_size}
+  checkpoint_every: ${algo.checkpoint_every}
+  validations: 5
+  identification_fraction: 0.04
+  noise_fraction: 0.15
+  lookahead: 5
+  lookahead_stride: 2
+  reward: log
+  reward_scale: 0.05
+  velocity_weight: 0.0
+  action_multiple: 2.0
+  collection_kwargs:
+    max_tracking_error: ${oc.select:env.collection_max_tracking_error,null}
+  resume: ${resume}
+  progress: ${progress}
