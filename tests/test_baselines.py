@@ -297,6 +297,7 @@ def _check_levelled(result: dict, algo: str) -> None:
 
 
 def test_the_rl_sweep_composes_and_scores_on_validation():
+    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")  # the [sweep] extra: its config group comes with it
     from _cli import CONFIGS
     from hydra import compose, initialize_config_dir
 
