@@ -50,7 +50,7 @@ from llearn_torchrl.trainers.factories import (
     make_replay_buffer,
     resolve_device,
 )
-from llearn_torchrl.trainers.identification import ConstantInertia, estimate_scales, excite
+from llearn_torchrl.trainers.identification import ConstantInertia, estimate_scales, excitation_samples, excite
 from llearn_torchrl.trainers.llearn import LLearningTrainer
 
 PROTOCOLS = ("split", "paper")
@@ -404,16 +404,10 @@ def _modelfree(cfg, task, roles, test_env, manual, gain_settings):
     if manual is None:
         systems = int(cfg.env.get("num_envs", 8))
         steps = max(_identification_steps(cfg, systems), systems)
-        env = task.env(roles["train"], batch_size=systems)
-        env.set_seed(cfg.seed + 2)
         started = time.perf_counter()
-        data = excite(env, steps, _noise_sigma(cfg, test_env), generator=torch.Generator().manual_seed(int(cfg.seed) + 3))
-        env.close()
-        data = data.reshape(-1)
-        keep = ~data["next", "terminated"].reshape(-1)
-        probe = DeLaNLoss(ModelFree(n), control_dt=test_env.control_dt)
-        probe.set_keys(action=("next", "u_applied"))
-        scales = estimate_scales(*probe.samples(data[keep]), task.angular)
+        samples = excitation_samples(task, roles["train"], steps, _noise_sigma(cfg, test_env), systems=systems,
+                                     seed=int(cfg.seed))
+        scales = estimate_scales(*samples, task.angular)
         manual = lyapunov_gains(ConstantInertia.identified(scales), torch.zeros(1, n), test_env.control_dt,
                                 **gain_settings)
         summary = {"samples": steps, "identification_steps": steps, "train_time_s": time.perf_counter() - started,

@@ -47,12 +47,12 @@ import time
 import torch
 from torch import nn
 
-from llearn_torchrl.baselines.sysid import excitation_samples, reference_samples, regressor_for
+from llearn_torchrl.baselines.sysid import reference_samples, regressor_for
 from llearn_torchrl.envs.trajectories import TrajectoryStack
 from llearn_torchrl.evaluation import evaluate_controllers
 from llearn_torchrl.modules.controller import _gain_matrix
 from llearn_torchrl.modules.gains import lyapunov_gains
-from llearn_torchrl.trainers.identification import ConstantInertia, estimate_scales
+from llearn_torchrl.trainers.identification import ConstantInertia, estimate_scales, excitation_samples
 
 
 class AdaptiveController(nn.Module):
@@ -216,7 +216,8 @@ def build_adaptive(*, task, roles, env, total_frames, gains, gain_settings, alph
     regressor = regressor_for(env)
     n = env.n_dof
     steps = max(int(round(identification_fraction * total_frames / num_envs)) * num_envs, num_envs)
-    q, qdot, qddot, u = excitation_samples(task, roles["train"], env, steps, noise_fraction, num_envs, seed)
+    q, qdot, qddot, u = excitation_samples(task, roles["train"], steps, (noise_fraction * env.action_high.double()).tolist(),
+                                           systems=num_envs, seed=seed)
     scales = estimate_scales(q, qdot, qddot, u, task.angular)
     identified = ConstantInertia.identified(scales)
     inertia = identified.inertia

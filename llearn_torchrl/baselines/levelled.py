@@ -33,9 +33,13 @@ from llearn_torchrl.envs.trajectories import TrajectoryStack
 from llearn_torchrl.evaluation import evaluate_suite
 from llearn_torchrl.models import ModelFree
 from llearn_torchrl.modules.gains import lyapunov_gains
-from llearn_torchrl.objectives.delan_loss import DeLaNLoss
 from llearn_torchrl.trainers.factories import make_controller, make_replay_buffer
-from llearn_torchrl.trainers.identification import ConstantInertia, constant_inertia_features, estimate_scales, excite
+from llearn_torchrl.trainers.identification import (
+    ConstantInertia,
+    constant_inertia_features,
+    estimate_scales,
+    excitation_samples,
+)
 
 STATE_FILE = "state.pt"
 
@@ -96,15 +100,9 @@ def identify(task: TrackingTask, train: str, env: EnvBase, *, steps: int, system
     training reference; the least-squares constant-inertia model of
     :func:`~llearn_torchrl.trainers.identification.estimate_scales` fitted on them (its ``scales`` and the
     coefficients ``coef`` of :func:`_features`, for the feed-forward the reference needs)."""
-    excite_env = task.env(train, batch_size=systems, **(env_kwargs or {}))
-    excite_env.set_seed(seed + 2)
-    sigma = noise_fraction * env.action_high.double()
-    data = excite(excite_env, steps, sigma, generator=torch.Generator().manual_seed(seed + 3)).reshape(-1)
-    excite_env.close()
-    data = data[~data["next", "terminated"].reshape(-1)]
-    probe = DeLaNLoss(ModelFree(env.n_dof), control_dt=env.control_dt)
-    probe.set_keys(action=("next", "u_applied"))
-    q, qdot, qddot, u = (x.to(torch.float64) for x in probe.samples(data))
+    samples = excitation_samples(task, train, steps, noise_fraction * env.action_high.double(), systems=systems,
+                                 seed=seed, env_kwargs=env_kwargs)
+    q, qdot, qddot, u = (x.to(torch.float64) for x in samples)
     angular = torch.as_tensor(task.angular, dtype=torch.bool)
     coef = torch.linalg.lstsq(constant_inertia_features(q, qdot, qddot, angular), u).solution
     return {"scales": estimate_scales(q, qdot, qddot, u, angular), "coef": coef, "angular": angular}

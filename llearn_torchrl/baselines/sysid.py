@@ -20,12 +20,10 @@ import time
 import torch
 
 from llearn_torchrl.envs.tracking import TrackingEnvBase
-from llearn_torchrl.models import ModelFree
 from llearn_torchrl.models.rigid_body import AttitudeRegressor, PlanarArmRegressor, RigidBodyModel, fit_inertial_parameters
 from llearn_torchrl.modules.gains import lyapunov_gains
-from llearn_torchrl.objectives.delan_loss import DeLaNLoss
 from llearn_torchrl.trainers.factories import make_controller
-from llearn_torchrl.trainers.identification import excite
+from llearn_torchrl.trainers.identification import excitation_samples
 
 
 def regressor_for(env: TrackingEnvBase) -> PlanarArmRegressor | AttitudeRegressor:
@@ -64,20 +62,6 @@ def reference_samples(task, name: str, members: int = 16, times: int = 32) -> tu
     return tuple(torch.stack([v[k] for v in values], -2).reshape(-1, ref.n_dof).float() for k in range(3))
 
 
-def excitation_samples(task, train: str, env: TrackingEnvBase, steps: int, noise_fraction: float, systems: int,
-                       seed: int) -> tuple[torch.Tensor, ...]:
-    """``(q, qdot, qddot, u)`` of ``steps`` open-loop excitation steps on the training reference: midpoint states,
-    finite-difference accelerations and the force applied (after saturation), diverged transitions dropped."""
-    excite_env = task.env(train, batch_size=systems)
-    excite_env.set_seed(seed + 2)
-    sigma = (noise_fraction * env.action_high.double()).tolist()
-    data = excite(excite_env, steps, sigma, generator=torch.Generator().manual_seed(seed + 3)).reshape(-1)
-    excite_env.close()
-    probe = DeLaNLoss(ModelFree(env.n_dof), control_dt=env.control_dt)
-    probe.set_keys(action=("next", "u_applied"))
-    return probe.samples(data[~data["next", "terminated"].reshape(-1)])
-
-
 def build_sysid(*, task, roles, env, total_frames, gains, gain_settings, alpha, seed, logger=None, out_dir=None,
                 identification_fraction: float = 0.1, noise_fraction: float = 0.15, num_envs: int = 8,
                 fit_iterations: int = 200):
@@ -101,7 +85,8 @@ def build_sysid(*, task, roles, env, total_frames, gains, gain_settings, alpha, 
         raise ValueError(f"algo.build.identification_fraction: expected a share in (0, 1], got {identification_fraction}.")
     started = time.perf_counter()
     steps = max(int(round(identification_fraction * total_frames / num_envs)) * num_envs, num_envs)
-    q, qdot, qddot, u = excitation_samples(task, roles["train"], env, steps, noise_fraction, num_envs, seed)
+    q, qdot, qddot, u = excitation_samples(task, roles["train"], steps, (noise_fraction * env.action_high.double()).tolist(),
+                                           systems=num_envs, seed=seed)
     regressor = regressor_for(env)
     fit = fit_inertial_parameters(regressor, q, qdot, qddot, u, iterations=fit_iterations)
     model = RigidBodyModel(regressor, fit["theta"])
@@ -116,4 +101,4 @@ def build_sysid(*, task, roles, env, total_frames, gains, gain_settings, alpha, 
     return controller, summary
 
 
-__all__ = ["build_sysid", "excitation_samples", "reference_samples", "regressor_for"]
+__all__ = ["build_sysid", "reference_samples", "regressor_for"]

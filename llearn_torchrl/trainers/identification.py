@@ -138,4 +138,22 @@ class ConstantInertia(torch.nn.Module):
         return self.inertia.to(q.dtype).expand(*q.shape[:-1], self.n_dof, self.n_dof)
 
 
-__all__ = ["ConstantInertia", "constant_inertia_features", "estimate_scales", "excite"]
+@torch.no_grad()
+def excitation_samples(task, reference: str, steps: int, sigma, *, systems: int, seed: int,
+                       env_kwargs: dict | None = None) -> tuple[torch.Tensor, ...]:
+    """``(q, qdot, qddot, u)`` of ``steps`` plant steps of :func:`excite` on ``systems`` copies of ``task`` tracking
+    ``reference`` (env seed ``seed + 2``, forces seed ``seed + 3``): midpoint states, finite-difference
+    accelerations and the force applied after saturation, as DeLaN trains on them; diverged transitions dropped."""
+    from llearn_torchrl.models.ablations import ModelFree
+    from llearn_torchrl.objectives.delan_loss import DeLaNLoss
+
+    env = task.env(reference, batch_size=systems, **(env_kwargs or {}))
+    env.set_seed(seed + 2)
+    data = excite(env, steps, sigma, generator=torch.Generator().manual_seed(seed + 3)).reshape(-1)
+    env.close()
+    probe = DeLaNLoss(ModelFree(env.n_dof), control_dt=env.control_dt)
+    probe.set_keys(action=("next", "u_applied"))
+    return probe.samples(data[~data["next", "terminated"].reshape(-1)])
+
+
+__all__ = ["ConstantInertia", "constant_inertia_features", "estimate_scales", "excitation_samples", "excite"]
