@@ -236,6 +236,30 @@ def bench_collection(repeats):
     return rows
 
 
+def bench_reference(repeats):
+    """The reference at a step of the arm's test suite (six references side by side, as the evaluation rolls them
+    out): evaluated at the step's time, member by member, against a lookup in the table the env builds at reset."""
+    from llearn_torchrl.envs import TrajectoryStack
+    from llearn_torchrl.envs.arm2dof import ARM_PROTOCOL
+    from llearn_torchrl.envs.registry import reference
+
+    names = ARM_PROTOCOL["test"]
+    rows = []
+    evaluated = make_env("arm2dof", TrajectoryStack({n: reference("arm2dof", n) for n in names}), batch_size=len(names))
+    tabulated = make_env("arm2dof", TrajectoryStack({n: reference("arm2dof", n) for n in names}), batch_size=len(names))
+    evaluated._tabulable = False
+    for env in (evaluated, tabulated):
+        env.reset_systems()
+        env._steps.fill_(env.horizon // 2)
+    times = interleaved({"evaluated each step": evaluated.measure, "looked up in the episode's table": tabulated.measure},
+                        repeats * 4, warmup=10)
+    base = times["evaluated each step"]
+    for name, t in times.items():
+        rows.append((f"reference at a step, arm test suite ({len(names)} references)", name, len(names), t,
+                     f"{1 / t:,.0f} steps/s", f"{base / t:.2f}x"))
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
@@ -251,6 +275,7 @@ def main() -> None:
     rows += bench_controller(repeats * 4, compile_variants=not args.quick)
     rows += bench_controller_n(7, repeats * 4, compile_variants=not args.quick)
     rows += bench_collection(repeats)
+    rows += bench_reference(repeats)
     if not args.quick:
         rows += bench_crazyflie(repeats)
     gpu = []

@@ -119,6 +119,43 @@ def test_partial_reset_and_truncation():
     assert ro["time"][:, env.horizon].abs().max() == 0
 
 
+class _IndexingRamp(Trajectory):
+    """A custom reference whose evaluate only takes ``[B, 1]`` times: the env must fall back to step-by-step."""
+
+    n_dof, duration = 2, 0.5
+
+    def evaluate(self, t):
+        assert t.dim() == 2, "this reference takes [B, 1] times only"
+        return t[:, [0, 0]] * 0.1, torch.full((t.shape[0], 2), 0.1, dtype=t.dtype), torch.zeros(t.shape[0], 2, dtype=t.dtype)
+
+
+@pytest.mark.parametrize("make", [
+    lambda: Arm2DOFEnv(RandomMultiSine(2, duration=0.5, amplitude=0.3, batch_size=3), batch_size=3, max_tracking_error=0.05),
+    lambda: Arm2DOFEnv(TrajectoryStack([SineTrajectory(0.2, 1.0, 0.5, n_dof=2), QuinticTrajectory([0, 0], [0.3, 0.1], 0.3,
+                                                                                                     duration=0.3)]), batch_size=2),
+    lambda: Arm2DOFEnv("chirp", batch_size=()),
+    lambda: Arm2DOFEnv(_IndexingRamp(), batch_size=2),
+], ids=["family-partial-resets", "stack", "unbatched", "custom-fallback"])
+def test_the_reference_table_gives_the_evaluated_reference_at_every_step(make):
+    """The env tabulates each episode's reference at reset; through partial resets (a family redrawing members,
+    a stack's short member ending first, runaway bounds ending episodes) it must give what evaluating the reference
+    at the step's time gives."""
+    env = make()
+    env.set_seed(1)
+    td = env.reset()
+    gen = torch.Generator().manual_seed(0)
+    checked = 0
+    for _ in range(3 * env.horizon):
+        td["action"] = 30 * (2 * torch.rand(td["q"].shape, generator=gen) - 1)
+        td = env.step_and_maybe_reset(td)[1]
+        expected = env.trajectory(td["time"].to(torch.float32))
+        for key, value in zip(("q_ref", "qdot_ref", "qddot_ref"), expected):
+            torch.testing.assert_close(td[key], value, rtol=0, atol=0)
+        checked += 1
+    assert checked == 3 * env.horizon
+    assert (env._table is None) == isinstance(env.trajectory, _IndexingRamp)
+
+
 def test_divergence_terminates_with_finite_data():
     env = Arm2DOFEnv("quintic", max_velocity=0.5)
     td = env.reset()

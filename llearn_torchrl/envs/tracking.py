@@ -64,6 +64,9 @@ class TrackingEnvBase(EnvBase):
     #: a simulator outside torch (PyBullet) keeps its state on the CPU whatever ``device`` is: :meth:`measure` and
     #: :meth:`advance` move what crosses the boundary, so the policy sees ``device`` tensors either way
     host_simulation: bool = False
+    #: the most reference values (control steps x systems x coordinates) an episode's reference table may hold;
+    #: beyond it the reference is evaluated at every step instead (see :meth:`reset_systems`)
+    reference_table_limit: int = 1 << 21
 
     def __init__(
         self,
@@ -90,6 +93,9 @@ class TrackingEnvBase(EnvBase):
         self.dtype = dtype
         self._sim_device = torch.device("cpu") if self.host_simulation or self.device is None else self.device
         self._steps = torch.zeros((*self.batch_size, 1), dtype=torch.long, device=self._sim_device)
+        self._table: torch.Tensor | None = None
+        self._last_step = 0  # the largest entry of _steps, kept on the host: no device sync per step
+        self._tabulable = True  # False once a reference could not be evaluated on a whole episode's times at once
         self.trajectory = trajectory
         self.reward_scales = tuple(float(s) for s in reward_scales)
         self.reward_weights = tuple(float(w) for w in reward_weights)
@@ -124,6 +130,7 @@ class TrackingEnvBase(EnvBase):
                 f"got batch_size {tuple(self.batch_size)}."
             )
         self._trajectory = trajectory
+        self._table = None  # the new reference is evaluated step by step until the next reset tabulates it
         steps = torch.round(trajectory.durations() / self.control_dt).to(torch.long)
         #: control steps of each system's episode ([*B, 1]); ``horizon`` is the longest
         self.horizons = steps.expand(self.batch_size).unsqueeze(-1).to(self._sim_device, copy=True)
@@ -175,7 +182,7 @@ class TrackingEnvBase(EnvBase):
         """The measured state and the reference now, as plain tensors: ``q``, ``qdot`` (with the sensor noise),
         ``q_ref``, ``qdot_ref``, ``qddot_ref`` and ``time`` (seconds since each system's episode started)."""
         time = self._steps.to(self.dtype) * self.control_dt
-        q_ref, qdot_ref, qddot_ref = self.trajectory(time)
+        q_ref, qdot_ref, qddot_ref = self._reference(time)
         # Copies: the state is updated in place at reset, which must not rewrite data already handed out.
         q, qdot = self._q.clone(), self._qdot.clone()
         sq, sqd = self.observation_noise
@@ -212,7 +219,51 @@ class TrackingEnvBase(EnvBase):
         self._q[mask] = q0.to(self.dtype)
         self._qdot[mask] = qdot0.to(self.dtype)
         self._steps[mask] = 0
+        self._last_step = int(self._steps.max())
+        self._tabulate()
         self._on_reset(mask)
+
+    def _tabulate(self) -> None:
+        """Evaluate the reference at every control step of the episode at once, for :meth:`measure` to look up.
+
+        A reference is a function of time alone between resets, and the control steps are known in advance, so one
+        evaluation on ``[horizon + 1, *B, 1]`` times replaces one per step (a stack of references costs a call per
+        member and step otherwise). The times are computed exactly as :meth:`measure` computes them, so the values
+        are the same. A reference that cannot take the leading time dimension (a custom ``evaluate`` that indexes
+        its input) is evaluated step by step, as is one whose table would exceed :attr:`reference_table_limit`.
+        """
+        self._table = None
+        systems = self.batch_size.numel()
+        rows = self.horizon + 1
+        if not self._tabulable or rows * systems * self.n_dof > self.reference_table_limit:
+            return
+        # a reference shared by every system is evaluated once per step and broadcast
+        shared = not self.trajectory.batch_shape
+        width = 1 if shared else systems
+        k = torch.arange(rows, device=self._sim_device).to(self.dtype)
+        time = (k * self.control_dt).reshape(rows, *([1] * len(self.batch_size)), 1)
+        if not shared:
+            time = time.expand(rows, *self.batch_size, 1).contiguous()
+        try:
+            values = self.trajectory(time)
+        except Exception:  # a probe of the reference's shapes only: a real fault recurs in the step-by-step call
+            self._tabulable = False
+            return
+        expected = (rows, *([1] * len(self.batch_size) if shared else self.batch_size), self.n_dof)
+        if any(tuple(v.shape) != expected for v in values):
+            self._tabulable = False
+            return
+        table = torch.cat(values, -1).reshape(rows, width, 3 * self.n_dof)
+        self._table = table.expand(rows, systems, 3 * self.n_dof) if shared else table
+        self._systems = torch.arange(systems, device=self._sim_device)
+
+    def _reference(self, time: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(q_ref, qdot_ref, qddot_ref)`` at the current step, whose ``time`` is given: from the episode's table
+        while every system is within it, else evaluated."""
+        if self._table is None or self._last_step >= self._table.shape[0]:
+            return self.trajectory(time)
+        now = self._table[self._steps.reshape(-1), self._systems].reshape(*self.batch_size, 3 * self.n_dof)
+        return now.split(self.n_dof, -1)
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
@@ -243,6 +294,7 @@ class TrackingEnvBase(EnvBase):
         u = torch.maximum(torch.minimum(u, self.action_high.to(u.device)), self.action_low.to(u.device))
         extra = {"u_applied": u, **(self._simulate(u) or {})}
         self._steps += 1
+        self._last_step += 1
         diverged = ~(torch.isfinite(self._q).all(-1) & torch.isfinite(self._qdot).all(-1))
         diverged |= (self._qdot.abs() > self.max_velocity).any(-1)
         if diverged.any():
@@ -253,7 +305,7 @@ class TrackingEnvBase(EnvBase):
         terminated = diverged.unsqueeze(-1)
         if self.max_tracking_error is not None:
             time = self._steps.to(self.dtype) * self.control_dt
-            lost = ((self.trajectory(time)[0] - self._q).abs() > self.max_tracking_error).any(-1, keepdim=True)
+            lost = ((self._reference(time)[0] - self._q).abs() > self.max_tracking_error).any(-1, keepdim=True)
             terminated = terminated | lost
         flags = self._to_device({"terminated": terminated, "truncated": self._steps >= self.horizons})
         return self._to_device(extra), flags["terminated"], flags["truncated"]

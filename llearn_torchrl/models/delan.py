@@ -12,9 +12,11 @@ definite by construction. Two derivative paths give the same dynamics:
 
 * the *hessian* path differentiates :math:`\hat L` itself with ``torch.func`` (eq. 10-11 for the inverse model,
   eqs. 13-15 of Proposition 1 for :math:`\hat D, \hat C, \hat G`);
-* the *structured* path propagates the Jacobian of each network through its layers in forward mode and assembles
-  :math:`\hat C` from Christoffel symbols of :math:`\partial \hat D / \partial q` — no nested autograd, a fraction of
-  the cost. The tests check that both paths agree to float tolerance.
+* the *structured* path differentiates each network by hand, layer by layer: :meth:`DeLaN.terms` propagates the
+  whole Jacobian in forward mode and assembles :math:`\hat C` from Christoffel symbols of
+  :math:`\partial \hat D / \partial q`; the loss's inverse dynamics takes one directional derivative (forward
+  mode) and one pull-back (reverse mode, written out) instead, whatever :math:`n`. No nested autograd, a fraction
+  of the cost. The tests check that both paths agree to float tolerance.
 """
 from __future__ import annotations
 
@@ -134,24 +136,43 @@ class DeLaN(LagrangianSystem):
         jac = torch.cat([sel_a * ca, -(sel_a * sa), sel_l.expand(self.n_dof, *q.shape[:-1], -1)], -1)
         return x, jac
 
-    def _run(self, layers: nn.ModuleList, x: torch.Tensor, jac: torch.Tensor | None, value: bool = True):
-        """Forward an MLP; with ``jac = dx/dq`` (``[n, *B, F]``) also return ``d out / dq`` (forward mode).
+    @staticmethod
+    def _pullback(layers: nn.ModuleList, slopes: list[torch.Tensor], g_out: torch.Tensor) -> torch.Tensor:
+        """Reverse mode by hand: the gradient in the network's input of ``<g_out, net(x)>``, per sample.
+
+        Plain matmuls, so autograd differentiates it again for the parameter gradient (no nested ``autograd.grad``).
+        """
+        g = g_out @ layers[-1].weight
+        for layer, slope in zip(reversed(layers[:-1]), reversed(slopes)):
+            g = (g * slope) @ layer.weight
+        return g
+
+    def _run(self, layers: nn.ModuleList, x: torch.Tensor, jac: torch.Tensor | None, value: bool = True,
+             slopes: list | None = None):
+        """Forward an MLP; with ``jac = dx/dq`` (``[m, *B, F]``, ``m`` directions) also return ``d out`` along them
+        (forward mode).
 
         Values and Jacobian rows stay separate tensors: slicing one stacked tensor would cost a zero-filled buffer
         per slice in the backward pass, more than the extra matmul. ``value=False`` skips the output layer's value
-        (``None``), which the dynamics never need from the potential (only its gradient ``G``).
+        (``None``), which the dynamics never need from the potential (only its gradient ``G``). A ``slopes`` list
+        receives each hidden layer's activation slope, for :meth:`_pullback`.
         """
         act, dact = _ACTIVATIONS[self.activation]
-        if jac is None:
+        if jac is None and slopes is None:
             for layer in layers[:-1]:
                 x = act(layer(x))
             return layers[-1](x), None
         for layer in layers[:-1]:
             z = F.linear(x, layer.weight, layer.bias)
             x = act(z)
-            jac = (jac @ layer.weight.T) * dact(z, x)
+            slope = dact(z, x)
+            if slopes is not None:
+                slopes.append(slope)
+            if jac is not None:
+                jac = (jac @ layer.weight.T) * slope
         last = layers[-1]
-        return F.linear(x, last.weight, last.bias) if value else None, jac @ last.weight.T
+        out = F.linear(x, last.weight, last.bias) if value else None
+        return out, None if jac is None else jac @ last.weight.T
 
     def _factor(self, x: torch.Tensor, jx: torch.Tensor | None):
         """Lower-triangular ``R`` and, with ``jx``, ``dR/dq`` as ``[n (derivative), *B, n, n]``."""
@@ -227,25 +248,44 @@ class DeLaN(LagrangianSystem):
         return self._inverse_dynamics_hessian(q, qdot, qddot)
 
     def _inverse_dynamics_structured(self, q, qdot, qddot):
-        r""":math:`\hat D \ddot q + \hat C \dot q + \hat G` without forming :math:`\partial \hat D / \partial q`.
+        r""":math:`\hat D \ddot q + \hat C \dot q + \hat G` from one directional derivative and one pull-back.
 
-        With :math:`v = \hat R^\top \dot q` and :math:`\dot R = \sum_k \dot q_k \partial_k \hat R`, the Coriolis
-        force is :math:`\hat C \dot q = \dot D \dot q - \tfrac12 \partial_q (\dot q^\top \hat D \dot q)
-        = s\,(\dot R v + \hat R \dot R^\top \dot q - [(\partial_k \hat R\, v) \cdot \dot q]_k)`: a handful of
-        matrix-vector products instead of the :math:`n^3` tensor :meth:`terms` builds, which is what the loss needs.
+        With :math:`\dot R = \sum_k \dot q_k \partial_k \hat R` (forward mode along :math:`\dot q`) and
+        :math:`v = \hat R^\top \dot q`, the Coriolis force is :math:`\hat C \dot q = \dot D \dot q - \tfrac12
+        \partial_q (\dot q^\top \hat D \dot q) = s\,(\dot R v + \hat R \dot R^\top \dot q - \nabla_q(\dot q^\top
+        \hat R v))`, the gradient with :math:`v` held fixed. That gradient and :math:`\hat G = \nabla_q \hat P` are
+        one reverse-mode pull-back through both networks, written out (:meth:`_pullback`). Each network thus runs
+        about three passes whatever :math:`n`, where :meth:`terms` propagates one Jacobian row per coordinate: the
+        same cost at ``n = 2``, about 3.7x less at ``n = 7`` (benchmarks/perf.py).
         """
-        x, jx = self._features(q, True)
-        R, dR = self._factor(x, jx)
-        qdot_c, qddot_c = qdot.unsqueeze(-1), qddot.unsqueeze(-1)
+        n = self.n_dof
+        qa, ql = q.index_select(-1, self._angular_idx), q.index_select(-1, self._linear_idx)
+        sa, ca = torch.sin(qa), torch.cos(qa)
+        x = torch.cat([sa, ca, ql], -1)
+        # the features' derivative along qdot: d sin = cos dq, d cos = -sin dq, the linear coordinates as they are
+        da, dl = qdot.index_select(-1, self._angular_idx), qdot.index_select(-1, self._linear_idx)
+        slopes, p_slopes = [], []
+        raw, jraw = self._run(self.mass_net, x, torch.cat([da * ca, -(da * sa), dl], -1), slopes=slopes)
+        diag = raw[..., :n] + self.diagonal_shift
+        sig = torch.sigmoid(diag)  # the softplus's slope
+        R = (torch.cat([F.softplus(diag) + self.diagonal_min, raw[..., n:]], -1) @ self._scatter).unflatten(-1, (n, n))
+        R_dot = (torch.cat([jraw[..., :n] * sig, jraw[..., n:]], -1) @ self._scatter).unflatten(-1, (n, n))
         Rt = R.transpose(-1, -2)
+        qdot_c = qdot.unsqueeze(-1)
         v = Rt @ qdot_c  # [*B, n, 1]
-        dR_v = (dR @ v).squeeze(-1)  # [k, *B, n]: d_k R v
-        R_dot = (qdot.movedim(-1, 0)[..., None, None] * dR).sum(0)
-        coriolis_force = ((R_dot @ v + R @ (R_dot.transpose(-1, -2) @ qdot_c)).squeeze(-1)
-                          - (dR_v * qdot).sum(-1).movedim(0, -1))
-        inertial_force = (R @ (Rt @ qddot_c)).squeeze(-1) + self.epsilon * qddot
-        _, jP = self._run(self.potential_net, x, jx, value=False)
-        return self.energy_scale * (inertial_force + coriolis_force + jP.squeeze(-1).movedim(0, -1))
+        # the pull-back's seed: d(qdot^T R v)/dR = qdot v^T, through the packing (the softplus on the diagonal)
+        g_packed = (qdot_c @ v.transpose(-1, -2)).flatten(-2) @ self._scatter.T
+        g_raw = torch.cat([g_packed[..., :n] * sig, g_packed[..., n:]], -1)
+        self._run(self.potential_net, x, None, value=False, slopes=p_slopes)
+        # one pull-back to the features for both networks: grad (qdot^T R v) - grad P_net
+        g_x = self._pullback(self.mass_net, slopes, g_raw) - self._pullback(
+            self.potential_net, p_slopes, x.new_ones((*x.shape[:-1], 1)))
+        n_a = qa.shape[-1]
+        g_a = g_x[..., :n_a] * ca - g_x[..., n_a:2 * n_a] * sa
+        grad_q = g_a @ self._select_angular.to(q.dtype).T + g_x[..., 2 * n_a:] @ self._select_linear.to(q.dtype).T
+        inertial = (R @ (Rt @ qddot.unsqueeze(-1))).squeeze(-1) + self.epsilon * qddot
+        coriolis = (R_dot @ v + R @ (R_dot.transpose(-1, -2) @ qdot_c)).squeeze(-1)
+        return self.energy_scale * (inertial + coriolis - grad_q)
 
     def _inverse_dynamics_hessian(self, q, qdot, qddot):
         r"""Eq. (11) as one Hessian-vector product of :math:`\hat L`, reverse mode over reverse mode, on the whole batch.
