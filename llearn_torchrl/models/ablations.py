@@ -65,6 +65,10 @@ class NormalisedMLP(nn.Module):
             raise ValueError(f"{name}: expected {n_dof} entries in angular, got {len(angular)}.")
         self.n_dof, self.hidden_sizes, self.activation = int(n_dof), tuple(int(h) for h in hidden_sizes), activation
         self.register_buffer("angular", torch.tensor(angular))
+        # index lists rather than the boolean mask: masked indexing costs a nonzero() and a host sync per call
+        idx = torch.arange(self.n_dof)
+        self.register_buffer("_angular_idx", idx[self.angular], persistent=False)
+        self.register_buffer("_linear_idx", idx[~self.angular], persistent=False)
         sizes = (self.n_features(n_dof, angular), *self.hidden_sizes, n_dof)
         layers: list[nn.Module] = []
         for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
@@ -90,8 +94,8 @@ class NormalisedMLP(nn.Module):
 
     def normalised(self, q, qdot, x) -> torch.Tensor:
         """The network's output, in units of the output's scale."""
-        a = self.angular
-        features = torch.cat([torch.sin(q[..., a]), torch.cos(q[..., a]), q[..., ~a],
+        qa = q.index_select(-1, self._angular_idx)
+        features = torch.cat([torch.sin(qa), torch.cos(qa), q.index_select(-1, self._linear_idx),
                               qdot / self.velocity_scale.to(q.dtype), x / getattr(self, self.input_scale).to(q.dtype)], -1)
         return self.net(features)
 
