@@ -255,8 +255,8 @@ class DeLaN(LagrangianSystem):
         \partial_q (\dot q^\top \hat D \dot q) = s\,(\dot R v + \hat R \dot R^\top \dot q - \nabla_q(\dot q^\top
         \hat R v))`, the gradient with :math:`v` held fixed. That gradient and :math:`\hat G = \nabla_q \hat P` are
         one reverse-mode pull-back through both networks, written out (:meth:`_pullback`). Each network thus runs
-        about three passes whatever :math:`n`, where :meth:`terms` propagates one Jacobian row per coordinate: the
-        same cost at ``n = 2``, about 3.7x less at ``n = 7`` (benchmarks/perf.py).
+        about three passes whatever :math:`n`, where :meth:`terms` propagates one Jacobian row per coordinate (the
+        perf table's loss rows at ``n = 2, 3, 7``).
         """
         n = self.n_dof
         qa, ql = q.index_select(-1, self._angular_idx), q.index_select(-1, self._linear_idx)
