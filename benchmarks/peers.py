@@ -4,10 +4,13 @@ Each (method, budget, seed) is one real run of ``python -m llearn_torchrl.train`
 process; its eval.json is cached as ``benchmarks/results/peers/ENV/METHOD-T-sS.json`` (T: the requested
 ``collector.total_frames``), so a sweep is resumable: a rerun skips the cached runs (``--rerun`` forces them). The
 oracle row is ``algo=oracle``: the same eq. (19) law with its own gain rule on the true model. L-Learning at the
-protocol budget is read from issue 7's ``protocol-ENV.json`` at render time instead of being run again.
+protocol budget is read from issue 7's ``protocol-ENV.json`` at render time instead of being run again (planar has
+none: L-Learning runs here). The untrained-DeLaN and black-box-MLP rows are the ablations those L-Learning runs carry
+(scored with their final gains); a reference discriminates when the oracle is >= 3x better than the model-free row.
 
     python benchmarks/peers.py --env arm2dof             # the sweep of PLANS["arm2dof"], 3 seeds
     python benchmarks/peers.py --env crazyflie
+    python benchmarks/peers.py --env planar --seeds 0    # the planar 3-link arm (env.n_links=3), seed 0 only
     python benchmarks/peers.py --env arm2dof --render-only   # the tables and the figure from the cache
     python benchmarks/peers.py --env arm2dof --extra-run "levelled SAC=runs/sac/eval.json"  # a finished run elsewhere
     python benchmarks/peers.py --env arm2dof --quick     # 1 seed, tiny budgets, fast methods: a smoke check
@@ -46,8 +49,9 @@ class Method:
 
 
 # llearn at 2,000 plant steps: five iterations would leave 144 collected steps each after the five validation
-# rollouts of 240 steps, so that budget runs two iterations (1,440 collected). No ablation rows: this table's oracle
-# and model-free rows are runs of their own.
+# rollouts of 240 steps, so that budget runs two iterations (1,440 collected). No ablation rows at the smaller budgets:
+# this table's oracle and model-free rows are runs of their own, and its untrained / MLP rows are those of the
+# protocol runs at the full budget.
 _LLEARN = ("algo=llearn", "algo.ablations=[]")
 PLANS = {
     "arm2dof": {
@@ -75,13 +79,34 @@ PLANS = {
                    ("algo=sysid", "algo.build.identification_fraction=1.0"), (8, 25, 100, 250, 1000, 10000)),
             Method("adaptive", "Slotine-Li adaptive (structure known)", ("algo=adaptive",), (100000,)),
             Method("llearn", "**L-Learning**", _LLEARN, (100000,)),
+            Method("mppi-delan", "MPPI on DeLaN", ("algo=mppi", "algo.build.world_model=delan"), (10000,),
+                   one_seed=True, quick=False),  # the arm's budget: a planner step per plant step is slow here
+        ],
+    },
+    # The planar 3-link arm: no protocol-planar.json, so L-Learning runs here, with its ablation rows.
+    "planar": {
+        "protocol_budget": None,
+        "env_overrides": ("env.n_links=3",),
+        "methods": [
+            Method("oracle", "oracle (true model, its own gains)", ("algo=oracle",), (10000,)),
+            Method("modelfree", "model-free (D = C = G = 0)", ("algo=modelfree",), (10000,)),
+            Method("sysid", "least-squares SysID (structure known)",
+                   ("algo=sysid", "algo.build.identification_fraction=1.0"), (25, 100, 1000)),
+            Method("adaptive", "Slotine-Li adaptive (structure known)", ("algo=adaptive",), (10000,)),
+            Method("llearn", "**L-Learning**", ("algo=llearn",), (10000,)),
+            Method("mppi-delan", "MPPI on DeLaN", ("algo=mppi", "algo.build.world_model=delan"), (10000,),
+                   one_seed=True, quick=False),
         ],
     },
 }
+# the rows of L-Learning's own ablations (train.py's algo.ablations), scored with each run's final gains
+ABLATIONS = {"untrained": "untrained DeLaN (L-Learning's gains)", "mlp": "black-box MLP model (L-Learning's gains)"}
+DISCRIMINATES = 3.0  # a test reference discriminates when the oracle's median RMSE is >= 3x lower than model-free's
 # --quick: one seed, these budgets (the first of each method's list is replaced), the methods marked quick
 QUICK = {"arm2dof": {"sysid": (100,), "llearn": (2000,), "adaptive": (2000,), "modelfree": (2000,), "oracle": (2000,)},
          "crazyflie": {"sysid": (500,), "llearn": (20000,), "adaptive": (5000,), "modelfree": (5000,),
-                       "oracle": (5000,)}}
+                       "oracle": (5000,)},
+         "planar": {"sysid": (100,), "llearn": (2000,), "adaptive": (2000,), "modelfree": (2000,), "oracle": (2000,)}}
 _QUICK_LLEARN = ("collector.iterations=2", "algo.updates_per_iteration=20")
 
 
@@ -94,9 +119,10 @@ def cache_path(env: str, key: str, budget: int, seed: int, quick: bool = False) 
 
 
 def _slim(result: dict) -> dict:
-    """The eval.json fields the tables read (small enough to commit): no gains matrices, scales or ablations."""
+    """The eval.json fields the tables read (small enough to commit): no gains matrices or scales; the ablations' test
+    scores (the ablation rows) are kept."""
     keep = ("env", "algo", "seed", "samples", "test", "test_trajectories", "train_trajectory", "validation_trajectory",
-            "train_time_s", "wall_s", "world_model", "identification_steps", "validation_steps")
+            "train_time_s", "wall_s", "world_model", "identification_steps", "validation_steps", "ablations")
     return {k: result[k] for k in keep if k in result}
 
 
@@ -115,8 +141,9 @@ def run_sweep(env: str, seeds: list[int], methods: list[Method], *, rerun: bool,
                 extra = list(method.per_budget.get(budget, ()))
                 if quick and method.key == "llearn":
                     extra += list(_QUICK_LLEARN)
-                overrides = [f"+env={env}", *method.overrides, f"collector.total_frames={budget}", f"seed={seed}",
-                             "logger=none", "progress=false", "plot=false", *extra]
+                overrides = [f"+env={env}", *PLANS[env].get("env_overrides", ()), *method.overrides,
+                             f"collector.total_frames={budget}", f"seed={seed}", "logger=none", "progress=false",
+                             "plot=false", *extra]
                 started = time.perf_counter()
                 print(f"[peers] {env} {method.key} T={budget} seed={seed}: {' '.join(overrides)}", flush=True)
                 result = run_training(overrides, tmp / f"{method.key}-{budget}-s{seed}")
@@ -161,6 +188,27 @@ def load_cache(env: str, quick: bool) -> dict[str, dict[int, list[dict]]]:
         for seeds in runs.values():
             seeds.sort(key=lambda r: r["seed"])
     return out
+
+
+def ablation_runs(llearn: dict[int, list[dict]]) -> tuple[int | None, dict[str, list[dict]]]:
+    """The ablation rows of L-Learning's largest budget whose every run carries them: each run's ``ablations[key]``
+    (its test scores with that run's final gains) as a run of its own, at that run's plant steps."""
+    carried = [b for b, seeds in llearn.items() if all(set(ABLATIONS) <= set(r.get("ablations", {})) for r in seeds)]
+    if not carried:
+        return None, {}
+    budget = max(carried)
+    return budget, {key: [{"seed": r["seed"], "samples": r["samples"], "test": r["ablations"][key]}
+                          for r in llearn[budget]] for key in ABLATIONS}
+
+
+def discriminates(summary: dict, refs: list[str]) -> dict[str, dict] | None:
+    """Per test reference, whether the oracle is >= DISCRIMINATES x better (lower median RMSE) than the model-free
+    row of this table (its largest budget), with that ratio; None without a model-free row."""
+    rows = summary["methods"].get("modelfree")
+    if not rows:
+        return None
+    row = rows[max(rows)]
+    return {ref: {"ratio": row["ratio"][ref], "discriminates": row["ratio"][ref] >= DISCRIMINATES} for ref in refs}
 
 
 def protocol_runs(env: str, budget: int) -> tuple[list[dict], str]:
@@ -341,12 +389,26 @@ def plot(summary: dict, labels: dict[str, str], path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def _llearn_settings(plan: dict) -> str:
+    """The sentence saying how this plan runs L-Learning (its ablation rows, a budget's own overrides)."""
+    method = next((m for m in plan["methods"] if m.key == "llearn"), None)
+    if method is None:
+        return ""
+    text = ("L-Learning runs without its ablation rows (they come from the protocol runs)"
+            if "algo.ablations=[]" in method.overrides else "L-Learning runs with its ablation rows")
+    for budget, extra in method.per_budget.items():
+        text += f"; at T = {budget} with `{' '.join(extra)}`"
+        if "collector.iterations=2" in extra:
+            text += " (five validation rollouts would take most of that budget)"
+    return text + "."
+
+
 def render(env: str, quick: bool) -> str:
     """The section ``peers-ENV`` of docs/results.md (and its JSON, and the figure) from the cache."""
     plan = PLANS[env]
     runs = load_cache(env, quick)
     notes = []
-    if not quick:
+    if not quick and plan["protocol_budget"] is not None:
         reused, source = protocol_runs(env, plan["protocol_budget"])
         if reused:
             runs.setdefault("llearn", {})[plan["protocol_budget"]] = reused
@@ -369,6 +431,21 @@ def render(env: str, quick: bool) -> str:
     refs = list(runs["oracle"][min(runs["oracle"])][0]["test_trajectories"])
     summary = summarise(runs, refs)
     reach = {key: steps_to_oracle(rows, refs) for key, rows in summary["methods"].items() if key != "oracle"}
+    ablation_budget, ablated = ablation_runs(runs.get("llearn", {}))
+    # the ablation rows: rows of the table (same oracle), not methods of the figure, the steps table or the commentary
+    ablations = summarise({"oracle": runs["oracle"], **{k: {ablation_budget: v} for k, v in ablated.items()}},
+                          refs)["methods"]
+    ablations.pop("oracle")
+    if ablated:
+        notes.append(f"The rows {', '.join(repr(ABLATIONS[k]) for k in ablated)} are ablations of the "
+                     f"{len(ablated['untrained'])} L-Learning runs at T = {ablation_budget} (their `ablations`): the "
+                     "same eq. (19) law with each run's final L-Learning gains, on the DeLaN as initialised, and on "
+                     "a black-box MLP inverse-dynamics model fit on the same data and updates; no plant steps of "
+                     "their own (the plant steps shown are L-Learning's).")
+    else:
+        notes.append("No L-Learning run here carries its ablations: the untrained-DeLaN and black-box-MLP rows are "
+                     "missing.")
+    marks = discriminates(summary, refs)
     section = f"peers-{env}"
     # --quick renders beside its cache, never into docs/: a smoke check is not a result
     figure = (cache_dir(env, quick) if quick else _report.RESULTS_MD.parent) / f"{section}.png"
@@ -391,8 +468,7 @@ def render(env: str, quick: bool) -> str:
         "reports in `samples` (every step: excitation, collection, validation rollouts), the median over seeds. The "
         "oracle is `algo=oracle`: the same eq. (19) law with its own gain rule on the true model (the only row that "
         "sees it). SysID runs with `algo.build.identification_fraction=1.0` (the whole budget is excitation); "
-        "L-Learning runs without its ablation rows and, at T = 2000, with `collector.iterations=2` (five validation "
-        "rollouts would take most of that budget). Rows with one seed ran seed 0 only.",
+        f"{_llearn_settings(plan)} Rows with one seed ran seed 0 only.",
         "", *[f"- {note}" for note in notes], "",
         f"![learning curves on {env}]({figure.name}): the geometric mean over the test references of the RMSE ratio "
         "to the oracle, median and min-max over seeds.", "",
@@ -402,14 +478,31 @@ def render(env: str, quick: bool) -> str:
     ]
     header = "| method | T | plant steps | seeds | " + " | ".join(refs) + " | geo. mean ratio |"
     lines += ["RMSE (ratio to the oracle):", "", header, "|" + "---|" * (len(refs) + 5)]
+    table = []  # the ablation rows follow L-Learning's (or end the table where it has none)
     for key, rows in summary["methods"].items():
+        table += [(key, rows), *(ablations.items() if key == "llearn" else ())]
+    table += [] if "llearn" in summary["methods"] else list(ablations.items())
+    for key, rows in table:
         for budget, row in rows.items():
             cells = [f"{_fmt(row['median'][ref])}{_spread(row['rmse'][ref])} ({_fmt(row['ratio'][ref])}x)"
                      for ref in refs]
             seeds = f"{len(row['seeds'])}" + (f", {row['diverged']} diverged" if row["diverged"] else "")
             shown = "-" if key == "oracle" else budget  # the oracle learns nothing: its budget is unused
-            lines.append(f"| {labels[key]} | {shown} | {row['samples']:.0f} | {seeds} | " + " | ".join(cells)
-                         + f" | {_fmt(row['geomean_ratio'])} |")
+            lines.append(f"| {labels.get(key, ABLATIONS.get(key))} | {shown} | {row['samples']:.0f} | {seeds} | "
+                         + " | ".join(cells) + f" | {_fmt(row['geomean_ratio'])} |")
+    if marks is None:
+        lines += ["", "No model-free row: the discriminating references are not marked."]
+    else:
+        mark = f"discriminates (oracle >= {DISCRIMINATES:g}x better than model-free)"
+        ratios = {ref: "model-free diverged" if marks[ref]["ratio"] == math.inf else f"{_fmt(marks[ref]['ratio'])}x"
+                  for ref in refs}
+        lines.append(f"| {mark} | | | | " + " | ".join(
+            f"{'yes' if marks[ref]['discriminates'] else 'no'} ({ratios[ref]})" for ref in refs) + " | |")
+        yes = [ref for ref in refs if marks[ref]["discriminates"]]
+        lines += ["", f"Discriminating test references (the model-free row's median RMSE >= {DISCRIMINATES:g}x the "
+                  f"oracle's, both rows of this table: `algo=modelfree`, `algo=oracle`): {', '.join(yes) or 'none'}; "
+                  f"not discriminating: {', '.join(ref for ref in refs if ref not in yes) or 'none'}. On a reference "
+                  "that does not discriminate a model barely matters: a low ratio there says little."]
     lines += ["", f"### Plant steps to reach {TOLERANCE}x the oracle", "",
               f"The smallest budget run whose median RMSE is <= {TOLERANCE}x the oracle's median: on every test "
               "reference at once, and on each alone (plant steps, with the budget T that gave them; <= where it is "
@@ -420,10 +513,16 @@ def render(env: str, quick: bool) -> str:
         lines.append(f"| {labels[key]} | {budgets} | {_steps(hit['all'], smallest)} | "
                      + " | ".join(_steps(hit[ref], smallest) for ref in refs) + " |")
     lines += ["", "Generated from the figures above:", "", *commentary(summary, labels, refs, reach)]
+    if ablated and ablation_budget in summary["methods"].get("llearn", {}):
+        lines.append(f"- The ablations at T = {ablation_budget} (L-Learning's gains, geometric-mean ratio to the "
+                     f"oracle): L-Learning {_fmt(summary['methods']['llearn'][ablation_budget]['geomean_ratio'])}, "
+                     + ", ".join(f"{ABLATIONS[k]} {_fmt(ablations[k][ablation_budget]['geomean_ratio'])}"
+                                 for k in ablated) + ".")
     if missing:
         lines += ["", "Not run yet (the sweep is resumable: rerun the command): " + "; ".join(missing) + "."]
     data = {"machine": machine(), "date": stamp(), "command": command(), "references": refs, "notes": notes,
-            "missing": missing, "summary": summary, "steps_to_oracle": reach, "figure": str(figure.name)}
+            "missing": missing, "summary": summary, "steps_to_oracle": reach, "figure": str(figure.name),
+            "ablations": {"budget": ablation_budget, "rows": ablations}, "discriminates": marks}
     markdown = "\n".join(lines)
     if quick:
         (cache_dir(env, quick) / f"{section}.md").write_text(markdown + "\n")

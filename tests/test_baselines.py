@@ -1,7 +1,5 @@
 import json
 import math
-import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -26,14 +24,6 @@ TINY["td3"], TINY["sb3_sac"], TINY["sb3_td3"] = TINY["sac"], TINY["sb3"], TINY["
 
 def _run(tmp_path, *overrides):
     run_in_process(tmp_path, *overrides, f"hydra.run.dir={tmp_path}")
-    return json.loads((tmp_path / "eval.json").read_text())
-
-
-def _train(tmp_path, *overrides):
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "WANDB_SILENT": "true", "WANDB_MODE": "offline"}
-    cmd = [sys.executable, "-m", "llearn_torchrl.train", *overrides, f"hydra.run.dir={tmp_path}"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path.parent, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads((tmp_path / "eval.json").read_text())
 
 
@@ -187,12 +177,12 @@ def test_torchrl_state_is_saved_every_checkpoint_every_frames_and_at_the_end(tmp
 def test_resume_true_continues_a_baseline_from_its_state(tmp_path, algo):
     """A finished run's state.pt resumed with resume=true: nothing left to collect, same samples, same outputs."""
     tiny = [*BASE, *TINY[algo], "logger=none", "plot=false"] + (["algo.checkpoint_every=48"] if algo.startswith("sb3") else [])
-    first = _train(tmp_path, "+env=arm2dof", f"algo={algo}", *tiny)
+    first = _run(tmp_path, "+env=arm2dof", f"algo={algo}", *tiny)
     assert (tmp_path / "state.pt").is_file()
     state = torch.load(tmp_path / "state.pt", weights_only=False)
     assert state["trainer"]["frames"] == 96
     (tmp_path / "eval.json").unlink()
-    again = _train(tmp_path, "+env=arm2dof", f"algo={algo}", *tiny, "resume=true")
+    again = _run(tmp_path, "+env=arm2dof", f"algo={algo}", *tiny, "resume=true")
     assert again["samples"] == first["samples"] == 96
     assert again["train_time_s"] == pytest.approx(first["train_time_s"], rel=0.5)
 

@@ -1,8 +1,7 @@
+import importlib
 import json
 import math
-import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
@@ -11,23 +10,26 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_quick_table_renders_into_a_runs_folder_not_yet_made(tmp_path):
+def _script(monkeypatch, name: str, *args: str):
+    """``python benchmarks/NAME.py ARGS`` in this process (no new interpreter's imports): its module's ``main``."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    monkeypatch.chdir(ROOT)
+    monkeypatch.setattr(sys, "argv", [str(ROOT / "benchmarks" / f"{name}.py"), *args])
+    importlib.import_module(name).main()
+
+
+def test_quick_table_renders_into_a_runs_folder_not_yet_made(tmp_path, monkeypatch, capsys):
     runs = tmp_path / "not" / "made"
-    proc = subprocess.run([sys.executable, "benchmarks/tables.py", "--env", "crazyflie", "--quick", "--render-only",
-                           "--runs", str(runs)], cwd=ROOT, capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)})
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    _script(monkeypatch, "tables", "--env", "crazyflie", "--quick", "--render-only", "--runs", str(runs))
     table = (runs / "table.md").read_text()
-    assert "QUICK MODE" in table
+    assert "QUICK MODE" in table and capsys.readouterr().out.strip() == table.strip()
     assert "| PID (DE) | step | - | 0/1 (one seed) | not run yet | not run yet | not run yet | 0.098 / 2.195 / - |" in table
     assert "| SAC (TorchRL) | sine | 2000 | 0/1 (one seed) | not run yet |" in table
 
 
-def test_gain_grid_quick_prints_its_table():
-    proc = subprocess.run([sys.executable, "benchmarks/gains.py", "--quick"], cwd=ROOT, capture_output=True, text=True,
-                          timeout=300, env={**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"})
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    rows = [line for line in proc.stdout.splitlines() if line.startswith("| 25 |")]
+def test_gain_grid_quick_prints_its_table(monkeypatch, capsys):
+    _script(monkeypatch, "gains", "--quick")  # its runs set threads=1 themselves
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 25 |")]
     assert [row.split(" | ")[1] for row in rows] == ["0.0002", "0.0003"]
     assert all(0.03 < float(row.split(" | ")[3].strip("*")) < 0.1 for row in rows), rows  # step RMSE of a stable loop
 
@@ -94,7 +96,8 @@ def _peer_run(folder: Path, key: str, budget: int, seed: int, samples: int, rmse
 
 def test_peer_tables_find_the_steps_to_the_oracle_from_a_cache(tmp_path, monkeypatch):
     """benchmarks/peers.py --render-only on a synthetic cache: the ratios, the 1.1x-oracle budgets, a diverged seed,
-    a row added with --extra-run, and the generated SysID / L-Learning sentence."""
+    a row added with --extra-run, L-Learning's protocol runs reused with their ablation rows, the discriminating
+    references, and the generated SysID / L-Learning sentence."""
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
     import _report
     import peers
@@ -105,7 +108,7 @@ def test_peer_tables_find_the_steps_to_the_oracle_from_a_cache(tmp_path, monkeyp
     cache = peers.cache_dir("arm2dof")
     oracle = {"sine": 0.01, "quintic": 0.001}
     table = {("sysid", 100): (2.0, 1.05), ("sysid", 250): (1.05, 1.0), ("llearn", 2000): (1.5, 3.0),
-             ("llearn", 5000): (1.08, 1.2), ("modelfree", 10000): (10.0, 20.0)}
+             ("llearn", 5000): (1.08, 1.2), ("modelfree", 10000): (10.0, 2.0)}
     for seed in range(3):
         _peer_run(cache, "oracle", 10000, seed, 0, oracle)
         for (key, budget), ratio in table.items():
@@ -118,6 +121,18 @@ def test_peer_tables_find_the_steps_to_the_oracle_from_a_cache(tmp_path, monkeyp
     (run / "eval.json").write_text((run / "eval-0-s0.json").read_text())
     peers.add_extra_runs("arm2dof", [f"levelled SAC={run}"], quick=False)
 
+    def scored(ratio: tuple) -> dict:
+        return {ref: {"rmse": r * oracle[ref], "itae": 0.0, "diverged": False} for ref, r in zip(oracle, ratio)}
+
+    # issue 7's protocol runs at T = 10000: L-Learning's row and, from their ablations, the untrained and MLP rows
+    protocol = [{"env": "arm2dof", "seed": seed, "samples": 10000, "test": scored((1.06, 1.08)),
+                 "test_trajectories": list(oracle),
+                 "ablations": {"untrained": scored((untrained, 40.0)), "mlp": scored((1.5, 2.5)),
+                               "modelfree": scored((1.0, 1.0))}}  # not the table's model-free row
+                for seed, untrained in enumerate((30.0, 20.0, 40.0))]
+    (tmp_path / "results" / "protocol-arm2dof.json").write_text(json.dumps(
+        {"command": "python benchmarks/protocol.py --env arm2dof", "date": "today", "runs": protocol}))
+
     page = peers.render("arm2dof", quick=False)
     assert page == (tmp_path / "docs" / "results.md").read_text().split("<!-- peers-arm2dof:begin -->\n")[1].split(
         "\n<!-- peers-arm2dof:end -->")[0]
@@ -126,12 +141,23 @@ def test_peer_tables_find_the_steps_to_the_oracle_from_a_cache(tmp_path, monkeyp
     assert "| **L-Learning** | 2000 | 2000 | 3, 1 diverged | 0.015 [0.015, 0.015] (1.5x) | 0.003 [0.003, inf] (3x) |" in page
     assert ("| least-squares SysID (structure known) | 100, 250 | 248 (T = 250) | 248 (T = 250) | <= 98 (T = 100) |"
             in page)
-    assert "| **L-Learning** | 2000, 5000 | not within budget | 5000 (T = 5000) | not within budget |" in page
+    assert "| **L-Learning** | 2000, 5000, 10000 | 10000 (T = 10000) | 5000 (T = 5000) | 10000 (T = 10000) |" in page
+    learned = "| **L-Learning** | 10000 | 10000 | 3 | 0.0106 [0.0106, 0.0106] (1.06x) | 0.00108 [0.00108, 0.00108] (1.08x) |"
+    untrained = ("| untrained DeLaN (L-Learning's gains) | 10000 | 10000 | 3 | 0.3 [0.2, 0.4] (30x) "
+                 "| 0.04 [0.04, 0.04] (40x) | 34.6 |")
+    mlp = ("| black-box MLP model (L-Learning's gains) | 10000 | 10000 | 3 | 0.015 [0.015, 0.015] (1.5x) "
+           "| 0.0025 [0.0025, 0.0025] (2.5x) | 1.94 |")
+    marks = "| discriminates (oracle >= 3x better than model-free) | | | | yes (10x) | no (2x) | |"
+    assert page.index(learned) < page.index(untrained) < page.index(mlp) < page.index("| levelled SAC |") < page.index(marks)
+    assert "references (the model-free row's" in page and "`algo=oracle`): sine; not discriminating: quintic." in page
+    assert "untrained DeLaN" not in page.split("### Plant steps")[1].split("Generated")[0]  # a row, not a method
+    assert ("- The ablations at T = 10000 (L-Learning's gains, geometric-mean ratio to the oracle): L-Learning 1.07, "
+            "untrained DeLaN (L-Learning's gains) 34.6, black-box MLP model (L-Learning's gains) 1.94.") in page
     assert "| levelled SAC | 7000 | 7000 | 1 | 0.5 (50x) | 0.02 (20x) | 31.6 |" in page
     assert f"- levelled SAC (`algo=sac`): finished runs added with --extra-run from `{run / 'eval.json'}`" in page
-    assert "SysID at its smallest budget (98 plant steps) is lower than L-Learning at its largest (5000) on ['quintic']" in page
+    assert "SysID at its smallest budget (98 plant steps) is lower than L-Learning at its largest (10000) on ['quintic']" in page
     assert ("- sine: the lowest median RMSE of any method at any budget is least-squares SysID (structure known)'s at "
             "T = 250 (0.0105, 1.05x the oracle's); within 5% of it: L-Learning." in page)
     assert "| oracle (true model, its own gains) | - | 0 | 3 |" in page
     assert "Not run yet" in page and "adaptive T=10000 (0 of 3 seeds)" in page
-    assert "L-Learning at T = 10000: not included (protocol-arm2dof.json is missing)" in page
+    assert "L-Learning at T = 10000: the 3 runs of `python benchmarks/protocol.py --env arm2dof` (today)" in page

@@ -131,9 +131,9 @@ class _IndexingRamp(Trajectory):
 
 @pytest.mark.parametrize("make", [
     lambda: Arm2DOFEnv(RandomMultiSine(2, duration=0.5, amplitude=0.3, batch_size=3), batch_size=3, max_tracking_error=0.05),
-    lambda: Arm2DOFEnv(TrajectoryStack([SineTrajectory(0.2, 1.0, 0.5, n_dof=2), QuinticTrajectory([0, 0], [0.3, 0.1], 0.3,
-                                                                                                     duration=0.3)]), batch_size=2),
-    lambda: Arm2DOFEnv("chirp", batch_size=()),
+    lambda: Arm2DOFEnv(TrajectoryStack([SineTrajectory(0.2, 1.0, 0.5, n_dof=2),
+                                        QuinticTrajectory([0, 0], [0.3, 0.1], 0.3, duration=0.3)]), batch_size=2),
+    lambda: Arm2DOFEnv(ChirpTrajectory(0.2, 0.5, 3.0, 0.5, n_dof=2), batch_size=()),
     lambda: Arm2DOFEnv(_IndexingRamp(), batch_size=2),
 ], ids=["family-partial-resets", "stack", "unbatched", "custom-fallback"])
 def test_the_reference_table_gives_the_evaluated_reference_at_every_step(make):

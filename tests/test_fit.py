@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from _cli import CONFIGS
 
 from llearn_torchrl.data import arm_dataset, save_dataset
 from llearn_torchrl.fit import estimate_scales, fit_model, load_model, predict, prepare_accelerations, save_model
@@ -72,12 +73,21 @@ def _fit_cli(tmp_path, *overrides):
     return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
 
 
-def test_cli_writes_fit_json_png_and_model(tmp_path, arm):
+def test_cli_writes_fit_json_png_and_model(tmp_path, arm, monkeypatch, capsys):
+    from llearn_torchrl import fit
+
     save_dataset(arm.select_episodes(arm.episode_ids[:5].tolist()), tmp_path / "arm.csv")
-    proc = _fit_cli(tmp_path, "data=arm.csv", "updates=50", "test_episodes=[arm0,arm2]", "model.hidden_sizes=[32,32]")
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    # the command's entry point and Hydra's parsing in this process (the one below runs it in its own); --config-path:
+    # the package's configs by file, as `python -m` finds them; no logging setup in this process
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["fit", f"--config-path={CONFIGS}", "data=arm.csv", "updates=50",
+                                      "test_episodes=[arm0,arm2]", "model.hidden_sizes=[32,32]",
+                                      f"hydra.run.dir={tmp_path / 'run'}", "progress=false", "hydra/job_logging=disabled",
+                                      "hydra/hydra_logging=disabled"])
+    fit.main()
     run = tmp_path / "run"
     metrics = json.loads((run / "fit.json").read_text())
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["train_samples"] == metrics["train_samples"] > 0
     assert {"torque_mse", "untrained_torque_mse", "inertial_mse", "coriolis_mse", "gravity_mse", "train_samples",
             "test_samples", "updates", "wall_s"} <= metrics.keys()
     assert metrics["test_episodes"] == ["arm0", "arm2"] and metrics["updates"] == 50

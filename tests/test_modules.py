@@ -27,7 +27,8 @@ def test_lyapunov_function_does_not_increase_on_the_learned_model():
     for p in model.parameters():
         p.requires_grad_(False)
     dt = 1 / 2000  # fine control step: the continuous-time argument of Proposition 2
-    ref = SineTrajectory(amplitude=0.5, frequency=[1.0, 1.5], duration=1.0)
+    # 0.7 s (1,400 steps at batch 1): V falls to ~2.5e-3 of V[0] there, 1.9e-4 by 1 s
+    ref = SineTrajectory(amplitude=0.5, frequency=[1.0, 1.5], duration=0.7)
     env = RigidBodyTrackingEnv(model, ref, action_limit=1e6, control_dt=dt, substeps=1)
     controller = LyapunovController(model, 20.0, 5.0, control_dt=dt)
     ro = env.rollout(env.horizon, controller)

@@ -1,12 +1,9 @@
 """Bad input, diverging simulations and NaN losses: each fails loudly or is handled, never silently."""
-import os
-import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 import torch
-from _cli import run_in_process
+from _cli import CONFIGS, run_in_process
 
 from llearn_torchrl import (
     DeLaN,
@@ -20,9 +17,7 @@ from llearn_torchrl import (
     make_replay_buffer,
 )
 from llearn_torchrl.checkpoint import load_controller, save_atomic
-from llearn_torchrl.envs import Arm2DOFEnv, TwoLinkArm
-
-ROOT = Path(__file__).resolve().parents[1]
+from llearn_torchrl.envs import Arm2DOFEnv, TwoLinkArm, arm_trajectory
 
 
 def _entry(tmp_path, *overrides, env="+env=arm2dof") -> str:
@@ -47,11 +42,15 @@ def test_invalid_configuration_stops_before_any_work(tmp_path, overrides, messag
     assert not (tmp_path / "state.pt").exists() and not (tmp_path / "eval.json").exists()
 
 
-def test_unknown_env_is_named(tmp_path):
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run([sys.executable, "-m", "llearn_torchrl.train", "+env=moonlander", f"hydra.run.dir={tmp_path}"],
-                          capture_output=True, text=True, env=env, timeout=120)
-    assert proc.returncode != 0 and "moonlander" in proc.stderr
+def test_unknown_env_is_named(tmp_path, monkeypatch, capsys):
+    """Hydra's own parsing of the command (in this process: its entry point with ``sys.argv``) names the missing env."""
+    from llearn_torchrl import train
+
+    monkeypatch.setattr(sys, "argv", ["train", f"--config-path={CONFIGS}", "+env=moonlander", f"hydra.run.dir={tmp_path}",
+                                      "hydra/job_logging=disabled", "hydra/hydra_logging=disabled"])
+    with pytest.raises(SystemExit) as exit_info:
+        train.main()
+    assert exit_info.value.code != 0 and "moonlander" in capsys.readouterr().err
 
 
 def test_missing_env_lists_the_available_ones(tmp_path):
@@ -85,7 +84,9 @@ def _trainer(env, model, total=192, per_batch=96, **kwargs):
         collector=make_collector(env, controller, noise, frames_per_batch=per_batch, total_frames=total),
         loss_module=DeLaNLoss(model, control_dt=1 / 48), optimizer=make_optimizer(model, lr=1e-3),
         replay_buffer=make_replay_buffer(10 * total, 32), controller=controller,
-        validation_env=Arm2DOFEnv("quintic"), progress=False, **kwargs,
+        # a 1 s quintic (48 steps) validates: these tests are about what the trainer does with its scores, and a
+        # batch-1 validation rollout of the 10 s one took most of their time
+        validation_env=Arm2DOFEnv(arm_trajectory("quintic", move_time=0.5, duration=1.0)), progress=False, **kwargs,
     )
 
 
@@ -131,6 +132,7 @@ def test_true_model_unaffected_by_observation_noise_bounds():
 
 @pytest.mark.parametrize("select_by", ["rmse", "itae", "last"])
 def test_the_kept_model_is_the_one_select_by_names(select_by):
+    torch.manual_seed(3)  # a run whose best validation score is not its last one's (iteration 2 of 3 here)
     trainer = _trainer(Arm2DOFEnv("quintic", batch_size=8), DeLaN(2, hidden_sizes=(8,)), total=288, per_batch=96,
                        updates_per_iteration=5, sigma=2.0, select_by=select_by)
     summary = trainer.train()
@@ -140,6 +142,7 @@ def test_the_kept_model_is_the_one_select_by_names(select_by):
         expected = 3
     else:
         expected = min(history, key=lambda record: record[select_by])["iteration"]
+        assert expected != 3, f"the best {select_by} is the last one's: the choice would not show ({history})"
     assert summary["selected_iteration"] == expected
     with pytest.raises(ValueError, match="select_by"):
         _trainer(Arm2DOFEnv("quintic", batch_size=8), DeLaN(2, hidden_sizes=(8,)), updates_per_iteration=1, select_by="loss")

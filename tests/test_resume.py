@@ -8,6 +8,10 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
+from _cli import run_in_process
+
+from llearn_torchrl import LLearningTrainer
 
 ROOT = Path(__file__).resolve().parents[1]
 # 48 identification + 3 x 144 collected + 3 x 240 validation = 1200 plant steps (the split protocol)
@@ -16,12 +20,12 @@ ARGS = ["+env=arm2dof", "env.test_trajectories=[quintic]", "collector.total_fram
         "env.num_envs=8"]
 
 
-def _cmd(run_dir, *extra):
-    return [sys.executable, "-m", "llearn_torchrl.train", *ARGS, f"hydra.run.dir={run_dir}", *extra]
+def _cmd(run_dir):
+    return [sys.executable, "-m", "llearn_torchrl.train", *ARGS, f"hydra.run.dir={run_dir}"]
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT], ids=["KILL", "TERM", "INT"])
-def test_killed_run_resumes_with_exact_sample_count(tmp_path, sig):
+def test_killed_run_resumes_with_exact_sample_count(tmp_path, sig, monkeypatch):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     # A shell that starts pytest in the background ignores SIGINT, and a child inherits that; Python installs its
     # KeyboardInterrupt handler only where SIGINT is at its default, so the child gets the default back first.
@@ -35,8 +39,13 @@ def test_killed_run_resumes_with_exact_sample_count(tmp_path, sig):
     proc.send_signal(sig)
     proc.communicate(timeout=60)
     assert not (tmp_path / "eval.json").exists(), "the run finished before it could be interrupted"
-    done = subprocess.run(_cmd(tmp_path, "resume=true"), env=env, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-3000:]
+    killed_at = torch.load(state, weights_only=False)["trainer"]["iteration"]
+    validated = []  # the iterations the resumed run validates: only those after the saved one
+    validate = LLearningTrainer._validate
+    monkeypatch.setattr(LLearningTrainer, "_validate", lambda self: validated.append(self.iteration) or validate(self))
+    # the signal needs the process; the resume does not (the command's resume is the same execute, here in-process)
+    run_in_process(tmp_path, *ARGS, "resume=true")
+    assert 1 <= killed_at < 3 and validated == list(range(killed_at + 1, 4)), (killed_at, validated)
     result = json.loads((tmp_path / "eval.json").read_text())
     assert result["samples"] == 1200 and result["collected"] == 432 and result["validation_steps"] == 720
     assert result["transitions_stored"] + result["diverged_transitions"] == 1200
@@ -44,6 +53,5 @@ def test_killed_run_resumes_with_exact_sample_count(tmp_path, sig):
 
 
 def test_resume_without_state_is_a_clear_error(tmp_path):
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run(_cmd(tmp_path, "resume=true"), env=env, capture_output=True, text=True, timeout=120)
-    assert proc.returncode != 0 and "no state.pt" in proc.stderr
+    with pytest.raises(SystemExit, match="Invalid configuration: resume=true but there is no state.pt"):
+        run_in_process(tmp_path, *ARGS, "resume=true")

@@ -1,14 +1,13 @@
 """Any robot through the command: the shipped tasks by name, and a user's own class and YAML with no code edited."""
 import json
-import os
-import subprocess
 import sys
 import textwrap
 from pathlib import Path
 
 import pytest
-from _cli import run_in_process
+from _cli import CONFIGS, run_in_process
 
+from llearn_torchrl import train
 from llearn_torchrl.envs.registry import ENVS, make_task
 from llearn_torchrl.envs.task import TrackingTask
 
@@ -19,18 +18,22 @@ USER_TASK = DOC.split("```python", 1)[1].split("```", 1)[0]  # the class of docs
 USER_YAML = DOC.split("```yaml", 1)[1].split("```", 1)[0]
 
 
-def test_a_users_own_task_trains_from_the_command_with_a_yaml_beside_its_class(tmp_path):
+def test_a_users_own_task_trains_from_the_command_with_a_yaml_beside_its_class(tmp_path, monkeypatch):
     """docs/api.md's "Your own system", as written there: the class, the YAML and the command."""
     (tmp_path / "my_robot.py").write_text(textwrap.dedent(USER_TASK))
     (tmp_path / "conf" / "env").mkdir(parents=True)
     (tmp_path / "conf" / "env" / "my_robot.yaml").write_text(textwrap.dedent(USER_YAML))
-    env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{ROOT}"}
-    cmd = [sys.executable, "-m", "llearn_torchrl.train", "+env=my_robot", f"hydra.searchpath=[file://{tmp_path / 'conf'}]",
-           f"hydra.run.dir={tmp_path / 'run'}", "algo.ablations=[oracle,modelfree]", "algo.updates_per_iteration=100",
-           "logger=none", "plot=false",
-           "progress=false"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    # the command's entry point and Hydra's parsing (hydra.searchpath included) in this process, without a new
+    # interpreter's imports: PYTHONPATH=<the user's folder> becomes sys.path; --config-path: the package's configs
+    # by file, as `python -m` finds them; no logging setup in this process
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "my_robot", raising=False)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", [
+        "train", f"--config-path={CONFIGS}", "+env=my_robot", f"hydra.searchpath=[file://{tmp_path / 'conf'}]",
+        f"hydra.run.dir={tmp_path / 'run'}", "algo.ablations=[oracle,modelfree]", "algo.updates_per_iteration=100",
+        "logger=none", "plot=false", "progress=false", "hydra/job_logging=disabled", "hydra/hydra_logging=disabled"])
+    train.main()
     result = json.loads((tmp_path / "run" / "eval.json").read_text())
     # the roles came from the task's own defaults; the budget was spent and counted
     assert result["env"] == "pendulum" and result["train_trajectory"] == "family"

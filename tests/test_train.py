@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from _cli import run_in_process
+from _cli import CONFIGS, run_in_process
 
 from llearn_torchrl import TrajectoryStack, evaluate_suite, load_controller
 from llearn_torchrl.envs import Arm2DOFEnv, TwoLinkArm
@@ -18,8 +18,9 @@ ROOT = Path(__file__).resolve().parents[1]
 # the paper's protocol at a tiny budget: one reference (the quintic) trained, selected and scored
 TINY = ["protocol=paper", "collector.total_frames=96", "env.paper.iterations=2", "env.paper.updates_per_iteration=3",
         "env.trajectory=quintic", "algo.ablations=[]", "progress=false"]
-# the split protocol at a tiny budget: 48 identification + 2 x 336 collected + 2 x 240 validation = 1200 plant steps
-SPLIT = ["collector.total_frames=1200", "collector.iterations=2", "env.test_trajectories=[quintic,chirp]",
+# the split protocol at a tiny budget: 48 identification + 2 x 336 collected + 2 x 240 validation = 1200 plant steps;
+# scored on two test references of different lengths (480 and 720 steps)
+SPLIT = ["collector.total_frames=1200", "collector.iterations=2", "env.test_trajectories=[quintic,spline]",
          "algo.updates_per_iteration=3", "progress=false"]
 
 
@@ -36,7 +37,8 @@ def _train(tmp_path, *overrides, check=True):
 
 
 def test_tiny_llearn_run_writes_outputs_and_checkpoint_reloads(tmp_path):
-    _train(tmp_path, "+env=arm2dof", *SPLIT)
+    # in-process: the command itself is covered by the wandb, invalid-configuration, multirun and resume tests
+    _run(tmp_path, "+env=arm2dof", *SPLIT)
     result = json.loads((tmp_path / "eval.json").read_text())
     assert {"env", "trajectory", "algo", "seed", "samples", "rmse", "itae", "train_time_s", "wall_s", "test",
             "ablations", "gains", "scales"} <= result.keys()
@@ -45,16 +47,16 @@ def test_tiny_llearn_run_writes_outputs_and_checkpoint_reloads(tmp_path):
     assert result["identification_steps"] == 48 and result["collected"] == 672 and result["validation_steps"] == 480
     assert result["samples"] == 1200
     assert result["transitions_stored"] + result["diverged_transitions"] == 1200
-    assert set(result["test"]) == {"quintic", "chirp"} and result["rmse"] == result["test"]["quintic"]["rmse"]
+    assert set(result["test"]) == {"quintic", "spline"} and result["rmse"] == result["test"]["quintic"]["rmse"]
     assert set(result["ablations"]) == {"oracle", "modelfree", "untrained", "mlp"}
-    assert all(set(rows) == {"quintic", "chirp"} for rows in result["ablations"].values())
+    assert all(set(rows) == {"quintic", "spline"} for rows in result["ablations"].values())
     assert (tmp_path / "tracking.png").stat().st_size > 10_000 and (tmp_path / "tracking_test.png").exists()
     stability = json.loads((tmp_path / "stability.json").read_text())
     assert stability["min_eig_mass_matrix"] > 0 and isinstance(stability["passed"], bool)
     assert torch.load(tmp_path / "rollout.pt", weights_only=False)["next"]["q"].shape == (480, 2)
     controller, meta = load_controller(tmp_path / "checkpoint.pt", env="arm2dof")
     # the same suite env as the run's (batched numerics differ in the last bits from a batch-1 env's)
-    suite = make_env("arm2dof", TrajectoryStack({n: reference("arm2dof", n) for n in ("quintic", "chirp")}), batch_size=2)
+    suite = make_env("arm2dof", TrajectoryStack({n: reference("arm2dof", n) for n in ("quintic", "spline")}), batch_size=2)
     assert evaluate_suite(suite, controller).metrics["quintic"]["rmse"] == pytest.approx(result["rmse"], rel=1e-5)
     with pytest.raises(ValueError, match="trained on env 'arm2dof'"):
         load_controller(tmp_path / "checkpoint.pt", env="crazyflie")
@@ -62,7 +64,7 @@ def test_tiny_llearn_run_writes_outputs_and_checkpoint_reloads(tmp_path):
 
 
 def test_oracle_run_and_wandb_offline(tmp_path):
-    _train(tmp_path, "+env=arm2dof", "algo=oracle", "logger=wandb", *TINY)
+    _train(tmp_path, "+env=arm2dof", "algo=oracle", "logger=wandb", "plot=false", *TINY)
     result = json.loads((tmp_path / "eval.json").read_text())
     assert result["samples"] == 0 and result["rmse"] < 1e-3
     assert list((tmp_path / "wandb").glob("offline-run-*"))
@@ -101,13 +103,22 @@ def test_pendulum_example_trains_and_tracks():
     assert out["llearn"]["rmse"] < 3 * out["oracle"]["rmse"] + 0.01
 
 
-def test_same_seed_same_figures(tmp_path):
-    runs = []
-    for name in ("a", "b"):
-        out = tmp_path / name
-        _run(out, "+env=arm2dof", "logger=none", "plot=false", "seed=3", *TINY)
-        runs.append(json.loads((out / "eval.json").read_text()))
+SEEDED = ["+env=arm2dof", "logger=none", "plot=false", "seed=3", *TINY]
+
+
+@pytest.fixture(scope="module")
+def tiny_paper_run(tmp_path_factory) -> Path:
+    """One tiny seeded paper-protocol run, read (never written) by the tests below that need a trained run."""
+    out = tmp_path_factory.mktemp("tiny_paper_run")
+    _run(out, *SEEDED)
+    return out
+
+
+def test_same_seed_same_figures(tmp_path, tiny_paper_run):
+    """The same seed again, later in the same process (other runs may have come between): the same figures."""
+    runs = [json.loads((tiny_paper_run / "eval.json").read_text()), _run(tmp_path, *SEEDED)]
     assert runs[0]["rmse"] == runs[1]["rmse"] and runs[0]["itae"] == runs[1]["itae"]
+    assert runs[0]["samples"] == runs[1]["samples"]
 
 
 def _doc_block(heading: str) -> str:
@@ -171,25 +182,30 @@ def _wrapped_arm(controller):
     return controller.wrap_env(Arm2DOFEnv("quintic", batch_size=4))
 
 
-def test_api_doc_deployment_example_runs(tmp_path):
+def test_api_doc_deployment_example_runs(tmp_path, tiny_paper_run):
     """docs/api.md "Deploying the controller": compile and export a trained run's controller, as written there."""
-    _run(tmp_path / "run", "+env=arm2dof", "logger=none", "plot=false", *TINY)
     code = _doc_block("## Deploying the controller")
-    code = code.replace("outputs/.../checkpoint.pt", str(tmp_path / "run" / "checkpoint.pt"))
+    code = code.replace("outputs/.../checkpoint.pt", str(tiny_paper_run / "checkpoint.pt"))
     code = code.replace('"controller.pt2"', repr(str(tmp_path / "controller.pt2")))
     namespace: dict = {}
     exec(compile(code, "docs/api.md", "exec"), namespace)
     assert namespace["u"].shape == (1, 2) and torch.isfinite(namespace["u"]).all()
 
 
-def test_multirun_sweep_with_the_joblib_launcher(tmp_path):
+def test_multirun_sweep_with_the_joblib_launcher(tmp_path, monkeypatch):
     """The README's sweep: Hydra multirun over seeds, run by the joblib launcher, one eval.json per job."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "WANDB_MODE": "offline"}
-    cmd = [sys.executable, "-m", "llearn_torchrl.train", "-m", "+env=arm2dof", "algo=oracle", "env.trajectory=quintic",
-           "seed=0,1", "logger=none", "plot=false", "progress=false", "hydra/launcher=joblib",
-           "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={tmp_path}"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    from llearn_torchrl import train
+
+    # the command's entry point and Hydra's parsing in this process (the jobs run in joblib's worker processes);
+    # --config-path: the package's configs by file, as `python -m` finds them; no logging setup in this process
+    # (one test reference: the jobs' scoring is not under test here)
+    monkeypatch.setattr(sys, "argv", ["train", "-m", f"--config-path={CONFIGS}", "+env=arm2dof", "algo=oracle",
+                                      "env.trajectory=quintic", "env.test_trajectories=[quintic]", "seed=0,1",
+                                      "logger=none", "plot=false", "progress=false", "hydra/launcher=joblib",
+                                      "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={tmp_path}",
+                                      "hydra/hydra_logging=disabled"])
+    monkeypatch.chdir(tmp_path)
+    train.main()
     results = [json.loads((tmp_path / job / "eval.json").read_text()) for job in ("0", "1")]
     assert [r["seed"] for r in results] == [0, 1] and all(r["algo"] == "oracle" for r in results)
 
