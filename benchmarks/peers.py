@@ -65,9 +65,9 @@ PLANS = {
             Method("llearn", "**L-Learning**", _LLEARN, (2000, 5000, 10000),
                    per_budget={2000: ("collector.iterations=2",)}),
             Method("mppi-delan", "MPPI on DeLaN", ("algo=mppi", "algo.build.world_model=delan"), (10000,),
-                   one_seed=True, quick=False),
+                   quick=False),
             Method("mppi-mlp", "MPPI on MLP (PETS-like)", ("algo=mppi", "algo.build.world_model=mlp"), (10000,),
-                   one_seed=True, quick=False),
+                   quick=False),
         ],
     },
     "crazyflie": {
@@ -329,7 +329,9 @@ def commentary(summary: dict, labels: dict[str, str], refs: list[str], reach: di
         for budget in common:
             mlp_better = [ref for ref in refs if m_rows[budget]["median"][ref] < d_rows[budget]["median"][ref]]
             delan_better = [ref for ref in refs if d_rows[budget]["median"][ref] < m_rows[budget]["median"][ref]]
-            lines.append(f"- MPPI at T = {budget} (one seed): the MLP world model is lower than the DeLaN on "
+            seeds = min(len(d_rows[budget]["seeds"]), len(m_rows[budget]["seeds"]))
+            lines.append(f"- MPPI at T = {budget} ({seeds} seed{'s' if seeds > 1 else ''}, medians): the MLP world "
+                         "model is lower than the DeLaN on "
                          f"{mlp_better or 'no reference'}, the DeLaN on {delan_better or 'no reference'} (geometric "
                          f"mean of the ratios to the oracle: DeLaN {_fmt(d_rows[budget]['geomean_ratio'])}, MLP "
                          f"{_fmt(m_rows[budget]['geomean_ratio'])}).")

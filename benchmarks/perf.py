@@ -269,6 +269,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     repeats = 10 if args.quick else 50
     load = os.getloadavg()
+    where = machine()  # now: the Crazyflie rows' collectors change the thread count when they start workers
     ns, batches = ((2, 7), (512,)) if args.quick else ((2, 3, 7), (512, 4096))
     rows = bench_loss([512] if args.quick else [512, 4096], repeats, compile_variants=not args.quick)
     rows += bench_loss_scaling(ns, batches, repeats)
@@ -285,7 +286,7 @@ def main() -> None:
     header = "| path | variant | batch | median time (best of 5 rounds) | throughput | ratio to baseline |"
     lines = [
         "## Hot paths (issues 6 and 11)", "",
-        f"Command: `{command()}` — {stamp()} — {machine()}; load average {load[0]:.1f} at the start, "
+        f"Command: `{command()}` — {stamp()} — {where}; load average {load[0]:.1f} at the start, "
         f"{os.getloadavg()[0]:.1f} at the end (2 cores shared with other jobs: absolute times are inflated by the "
         "load, the ratios within a path are interleaved round by round).", "",
         "The loss scaling rows are forward + backward without the optimiser; their ratio is the structured path's "

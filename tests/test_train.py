@@ -173,9 +173,11 @@ def test_two_collection_processes_collect_the_exact_budget():
         optimizer=make_optimizer(model, lr=1e-3), replay_buffer=make_replay_buffer(10_000, 32), controller=controller,
         validation_env=controller.wrap_env(eval_env), updates_per_iteration=2, progress=False, noise=noise,
         store_validation=False)
+    threads = torch.get_num_threads()
     summary = trainer.train()
     assert summary["collected"] == 192 and summary["transitions_stored"] == 192 and summary["updates"] == 4
     assert int(noise.frames) == 192
+    assert torch.get_num_threads() == threads  # TorchRL's shutdown adds the workers' count: the trainer undoes it
 
 
 def _wrapped_arm(controller):

@@ -305,6 +305,7 @@ class LLearningTrainer:
         total = getattr(self.collector, "total_frames", None)
         total = None if total is None or total < 0 else total + self.collected
         bar = tqdm(total=total, initial=self.collected, disable=not self.progress, desc="L-Learning", unit="frames")
+        threads = torch.get_num_threads()
         iterator = iter(self.collector)
         while True:
             with self.timer("collect"):
@@ -341,6 +342,9 @@ class LLearningTrainer:
                 break
         bar.close()
         self.collector.shutdown()
+        # a multiprocess collector adds its worker count to this process's threads when it shuts down (TorchRL):
+        # whatever runs next (the ablations' fit, the scoring) keeps the thread count the caller chose
+        torch.set_num_threads(threads)
         if self.history and not any(math.isfinite(r["rmse"]) for r in self.history):
             raise FloatingPointError(
                 f"every validation rollout diverged ({self.iteration} iterations, {self.samples} plant steps): no model "
