@@ -174,22 +174,24 @@ class DeLaN(LagrangianSystem):
         out = F.linear(x, last.weight, last.bias) if value else None
         return out, None if jac is None else jac @ last.weight.T
 
-    def _factor(self, x: torch.Tensor, jx: torch.Tensor | None):
-        """Lower-triangular ``R`` and, with ``jx``, ``dR/dq`` as ``[n (derivative), *B, n, n]``."""
+    def _factor(self, x: torch.Tensor, jx: torch.Tensor | None, slopes: list | None = None):
+        """Lower-triangular ``R``, and with ``jx`` (``[m, *B, F]``) its derivatives ``[m, *B, n, n]`` along those
+        directions and the diagonal's softplus slope (``None, None`` without); ``slopes`` as in :meth:`_run`."""
         n = self.n_dof
-        raw, jraw = self._run(self.mass_net, x, jx)
+        raw, jraw = self._run(self.mass_net, x, jx, slopes=slopes)
         diag = raw[..., :n] + self.diagonal_shift
         packed = torch.cat([F.softplus(diag) + self.diagonal_min, raw[..., n:]], -1)
         R = (packed @ self._scatter).unflatten(-1, (n, n))
         if jraw is None:
-            return R, None
-        jpacked = torch.cat([jraw[..., :n] * torch.sigmoid(diag), jraw[..., n:]], -1)
-        return R, (jpacked @ self._scatter).unflatten(-1, (n, n))
+            return R, None, None
+        sig = torch.sigmoid(diag)
+        jpacked = torch.cat([jraw[..., :n] * sig, jraw[..., n:]], -1)
+        return R, (jpacked @ self._scatter).unflatten(-1, (n, n)), sig
 
     # --------------------------------------------------------- public terms
     def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
         r""":math:`\hat D(q) = \hat R \hat R^\top + \epsilon I` (eq. 13), ``[*B, n, n]``."""
-        R, _ = self._factor(self._features(q, False)[0], None)
+        R, _, _ = self._factor(self._features(q, False)[0], None)
         eye = torch.eye(self.n_dof, dtype=q.dtype, device=q.device)
         return self.energy_scale * (R @ R.transpose(-1, -2) + self.epsilon * eye)
 
@@ -205,7 +207,7 @@ class DeLaN(LagrangianSystem):
         op saved here is saved three times in a training step.
         """
         x, _ = self._features(q, False)
-        R, _ = self._factor(x, None)
+        R, _, _ = self._factor(x, None)
         v = (qdot.unsqueeze(-2) @ R).squeeze(-2)  # (R^T qdot)^T
         potential = self._run(self.potential_net, x, None)[0].squeeze(-1)
         kinetic = 0.5 * (v.square().sum(-1) + self.epsilon * qdot.square().sum(-1))
@@ -220,7 +222,7 @@ class DeLaN(LagrangianSystem):
         """
         n = self.n_dof
         x, jx = self._features(q, True)
-        R, dR = self._factor(x, jx)
+        R, dR, _ = self._factor(x, jx)
         scale = self.energy_scale
         Rt = R.transpose(-1, -2)
         D = scale * (R @ Rt + self.epsilon * torch.eye(n, dtype=q.dtype, device=q.device))
@@ -265,11 +267,8 @@ class DeLaN(LagrangianSystem):
         # the features' derivative along qdot: d sin = cos dq, d cos = -sin dq, the linear coordinates as they are
         da, dl = qdot.index_select(-1, self._angular_idx), qdot.index_select(-1, self._linear_idx)
         slopes, p_slopes = [], []
-        raw, jraw = self._run(self.mass_net, x, torch.cat([da * ca, -(da * sa), dl], -1), slopes=slopes)
-        diag = raw[..., :n] + self.diagonal_shift
-        sig = torch.sigmoid(diag)  # the softplus's slope
-        R = (torch.cat([F.softplus(diag) + self.diagonal_min, raw[..., n:]], -1) @ self._scatter).unflatten(-1, (n, n))
-        R_dot = (torch.cat([jraw[..., :n] * sig, jraw[..., n:]], -1) @ self._scatter).unflatten(-1, (n, n))
+        R, dR, sig = self._factor(x, torch.cat([da * ca, -(da * sa), dl], -1).unsqueeze(0), slopes)
+        R_dot = dR[0]
         Rt = R.transpose(-1, -2)
         qdot_c = qdot.unsqueeze(-1)
         v = Rt @ qdot_c  # [*B, n, 1]
