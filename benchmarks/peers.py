@@ -80,9 +80,9 @@ PLANS = {
             Method("adaptive", "Slotine-Li adaptive (structure known)", ("algo=adaptive",), (100000,)),
             Method("llearn", "**L-Learning**", _LLEARN, (100000,)),
             Method("mppi-delan", "MPPI on DeLaN", ("algo=mppi", "algo.build.world_model=delan"), (10000,),
-                   one_seed=True, quick=False),
+                   quick=False),
             Method("mppi-mlp", "MPPI on MLP (PETS-like)", ("algo=mppi", "algo.build.world_model=mlp"), (10000,),
-                   one_seed=True, quick=False),  # the arm's budget: a planner step per plant step is slow here
+                   quick=False),  # the arm's budget: a planner step per plant step is slow here
         ],
     },
     # The planar 3-link arm: no protocol-planar.json, so L-Learning runs here, with its ablation rows.
