@@ -220,6 +220,38 @@ def test_smooth_start_and_family_start_at_rest_and_the_family_redraws_only_reset
     torch.testing.assert_close(member(torch.full((1, 1), 2.0, dtype=torch.float64))[0][0], after[1])
 
 
+def test_point_to_point_family_is_differentiated_exactly_fills_its_box_and_mixes_per_member():
+    from llearn_torchrl.envs import RandomMixture, RandomPointToPoint
+
+    moves = RandomPointToPoint(3, 5.0, low=-1.3, high=1.3, moves=2, batch_size=64, seed=1)
+    t = torch.linspace(0.0, 5.0, 481, dtype=torch.float64).reshape(-1, 1, 1).expand(-1, 64, 1)  # time axis in front
+    q, qd, qdd = moves(t)
+    dt = 5.0 / 480
+    torch.testing.assert_close((q[2:] - q[:-2]) / (2 * dt), qd[1:-1], atol=2e-3, rtol=0)
+    torch.testing.assert_close((qd[2:] - qd[:-2]) / (2 * dt), qdd[1:-1], atol=6e-2, rtol=0)  # jerk jumps at a waypoint
+    assert qd[[0, 240, 480]].abs().max() < 1e-12  # at rest at each waypoint
+    torch.testing.assert_close(q[0], moves.waypoints[:, 0])
+    # the corners of the box: every coordinate beyond 0.8 in magnitude; a sine family over the same reach rarely is
+    sines = RandomMultiSine(3, 5.0, amplitude=0.5, offset=(-0.8, 0.8), frequency=(0.3, 3.0), batch_size=64, seed=1)
+    corner = lambda x: (x.abs() > 0.8).all(-1).double().mean().item()  # noqa: E731
+    assert q.abs().max() <= 1.3 and corner(q) > 0.02 and corner(sines(t)[0]) < 0.005  # uniform: (0.5 / 1.3)^3
+
+    mix = RandomMixture([sines, moves], seed=2)
+    picked = mix.choice.clone()
+    assert 0 < picked.sum() < 64
+    out = mix(t)
+    for j, family in enumerate((sines, moves)):
+        for a, b in zip(out, family(t)):
+            torch.testing.assert_close(a[:, picked == j], b[:, picked == j])
+    mask = torch.zeros(64, dtype=torch.bool)
+    mask[:5] = True
+    before = mix(t)[0]
+    mix.resample(mask, torch.Generator().manual_seed(0))
+    assert torch.equal(mix(t)[0][:, 5:], before[:, 5:])
+    with pytest.raises(ValueError, match="one n_dof, duration and batch_shape"):
+        RandomMixture([sines, RandomPointToPoint(3, 4.0, low=-1.0, high=1.0, batch_size=64)])
+
+
 def test_env_starts_every_system_at_rest_at_its_reference_start():
     refs = TrajectoryStack({"a": SineTrajectory(0.2, 1.0, 2.0, n_dof=2, offset=[0.3, -0.4]),
                             "b": QuinticTrajectory([0.5, 0.1], [0.0, 0.0], 1.0, 2.0)})

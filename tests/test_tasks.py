@@ -5,6 +5,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+import torch
 from _cli import CONFIGS, run_in_process
 
 from llearn_torchrl import train
@@ -50,6 +51,12 @@ def test_every_shipped_task_names_its_references_and_builds_its_envs(name):
     env = task.env(task.protocol["train"], batch_size=2)
     assert env.batch_size == (2,) and env.n_dof == len(task.angular) == task.true_model().n_dof
     env.close()
+    if "random_mix" in task.trajectories:  # the box-filling training family: members start at rest where the plant does
+        env = task.env("random_mix", batch_size=4)
+        td = env.reset()
+        torch.testing.assert_close(td["q"], td["q_ref"])
+        assert td["qdot_ref"].abs().max() == 0
+        env.close()
     with pytest.raises(ValueError, match="Unknown trajectory"):
         task.env("zigzag")
 

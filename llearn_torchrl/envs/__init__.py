@@ -15,7 +15,9 @@ from llearn_torchrl.envs.trajectories import (
     ChirpTrajectory,
     MultiSineTrajectory,
     QuinticTrajectory,
+    RandomMixture,
     RandomMultiSine,
+    RandomPointToPoint,
     SineTrajectory,
     SmoothStart,
     SplineTrajectory,
@@ -31,6 +33,7 @@ __all__ = [
     "ARM_TRAJECTORIES", "Arm2DOFEnv", "arm_trajectory", "LagrangianSystem", "RigidBodyTrackingEnv", "TwoLinkArm",
     "TrackingEnvBase", "TrackingGymEnv", "TrackingTask", "register_envs", "QuinticTrajectory", "SineTrajectory",
     "StepTrajectory", "Trajectory",
-    "ChirpTrajectory", "MultiSineTrajectory", "RandomMultiSine", "SmoothStart", "SplineTrajectory", "TrajectoryStack",
+    "ChirpTrajectory", "MultiSineTrajectory", "RandomMixture", "RandomMultiSine",
+    "RandomPointToPoint", "SmoothStart", "SplineTrajectory", "TrajectoryStack",
     "random_spline",
 ]

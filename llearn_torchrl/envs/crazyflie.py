@@ -28,11 +28,19 @@ import torch
 
 from llearn_torchrl.envs.pybullet_clients import PyBulletClients
 from llearn_torchrl.envs.tracking import TrackingEnvBase
-from llearn_torchrl.envs.trajectories import RandomMultiSine, SineTrajectory, SmoothStart, StepTrajectory, Trajectory
+from llearn_torchrl.envs.trajectories import (
+    RandomMixture,
+    RandomMultiSine,
+    RandomPointToPoint,
+    SineTrajectory,
+    SmoothStart,
+    StepTrajectory,
+    Trajectory,
+)
 from llearn_torchrl.systems import LagrangianSystem
 
 CRAZYFLIE_TRAJECTORIES = (
-    "step", "sine", "agile_sine", "agile_lissajous", "agile_yaw", "random_attitude", "validation_attitude",
+    "step", "sine", "agile_sine", "agile_lissajous", "agile_yaw", "random_attitude", "random_mix", "validation_attitude",
 )
 #: The split protocol's references (``configs/env/crazyflie.yaml``): large-attitude training family, a fixed draw
 #: of it for validation, and the scored suite: the paper's step and sine plus the ``agile`` family (roll and pitch
@@ -231,7 +239,9 @@ def crazyflie_trajectory(name: str, *, batch_size=(), **overrides) -> Trajectory
     Training and validation (never scored): ``random_attitude``, a :class:`~llearn_torchrl.envs.RandomMultiSine`
     family of 5 s members (three sines per axis, 0.5-4 rad/s, excursions up to 1 rad, and a yaw drift of -4 to 4
     rad/s, so that training visits every heading; one member per drone, redrawn at every episode start), and
-    ``validation_attitude``, one fixed member drawn with seed 1000.
+    ``validation_attitude``, one fixed member drawn with seed 1000. ``random_mix``: each member a ``random_attitude``
+    member or (even odds) four rest-to-rest moves between attitudes uniform in the box that family declares
+    (``+-amplitude`` per axis), whose corners the sum of three random sines rarely reaches.
 
     Examples:
         >>> import torch
@@ -261,6 +271,11 @@ def crazyflie_trajectory(name: str, *, batch_size=(), **overrides) -> Trajectory
               "rate": ([0.0, 0.0, -4.0], [0.0, 0.0, 4.0])}
     if name == "random_attitude":
         return RandomMultiSine(**{**family, "batch_size": batch_size, **overrides})
+    if name == "random_mix":
+        sines = RandomMultiSine(**{**family, "batch_size": batch_size, **overrides})
+        reach = sines.amplitude.tolist()
+        moves = RandomPointToPoint(3, sines.duration, low=[-a for a in reach], high=reach, moves=4, batch_size=batch_size)
+        return RandomMixture([sines, moves])
     if name == "validation_attitude":
         return RandomMultiSine(**{**family, "batch_size": 1, "seed": 1000, **overrides}).member(0)
     raise ValueError(f"Unknown Crazyflie trajectory {name!r}: expected one of {list(CRAZYFLIE_TRAJECTORIES)}.")

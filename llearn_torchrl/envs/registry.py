@@ -24,7 +24,9 @@ from llearn_torchrl.envs.tracking import TrackingEnvBase
 from llearn_torchrl.envs.trajectories import (
     ChirpTrajectory,
     MultiSineTrajectory,
+    RandomMixture,
     RandomMultiSine,
+    RandomPointToPoint,
     SineTrajectory,
     SmoothStart,
     Trajectory,
@@ -75,7 +77,7 @@ class CrazyflieTask(_OptionsTask):
 
 
 # -------------------------------------------------------------------------------------------- n-link arms
-JOINT_SUITE = ("sine", "chirp", "spline", "lissajous", "fast_sine", "random_sine", "validation_sine")
+JOINT_SUITE = ("sine", "chirp", "spline", "lissajous", "fast_sine", "random_sine", "random_mix", "validation_sine")
 JOINT_PROTOCOL = {"train": "random_sine", "validation": ["validation_sine"],
                   "test": ["sine", "chirp", "spline", "lissajous", "fast_sine"]}
 
@@ -89,8 +91,12 @@ def joint_reference(name: str, nominal, *, amplitude: float, offset: float, freq
     * ``spline``: 8 random waypoints within ``nominal +- (offset + amplitude / 2)`` (seed 11), 15 s.
     * ``lissajous``: ``amplitude`` at incommensurate 1.3-2.6 rad/s, phases spread.
     * ``fast_sine``: ``0.6 * amplitude`` at 2 to 3 rad/s, 10 s.
-    * ``random_sine``: the training family, 5 s members of three sines per joint within ``frequency``, excursions
+    * ``random_sine``: a training family, 5 s members of three sines per joint within ``frequency``, excursions
       up to ``amplitude`` about offsets within ``nominal +- offset``; ``validation_sine``: one fixed member (seed 1000).
+    * ``random_mix``: the training family that fills the box ``random_sine`` reaches, ``nominal +- (offset +
+      amplitude)``: each 5 s member is a ``random_sine`` member or (even odds) four rest-to-rest moves between
+      waypoints uniform in that box (:class:`~llearn_torchrl.envs.trajectories.RandomPointToPoint`): the waypoints
+      reach the box's corners, which the sum of a random offset and a random excursion per joint rarely does.
 
     Examples:
         >>> import torch
@@ -121,6 +127,11 @@ def joint_reference(name: str, nominal, *, amplitude: float, offset: float, freq
               "offset": ((nominal - offset).tolist(), (nominal + offset).tolist()), "ramp_time": 1.0}
     if name == "random_sine":
         return RandomMultiSine(**family, batch_size=batch_size)
+    if name == "random_mix":
+        reach = offset + amplitude
+        moves = RandomPointToPoint(n, 5.0, low=(nominal - reach).tolist(), high=(nominal + reach).tolist(), moves=4,
+                                   batch_size=batch_size)
+        return RandomMixture([RandomMultiSine(**family, batch_size=batch_size), moves])
     if name == "validation_sine":
         return RandomMultiSine(**family, batch_size=1, seed=1000).member(0)
     raise ValueError(f"Unknown joint reference {name!r}: expected one of {list(JOINT_SUITE)}.")

@@ -9,8 +9,9 @@ Three kinds live here:
 * single references (:class:`SineTrajectory`, :class:`QuinticTrajectory`, :class:`StepTrajectory`,
   :class:`ChirpTrajectory`, :class:`SplineTrajectory`, :class:`MultiSineTrajectory`), the same for every system of
   a batched environment;
-* :class:`RandomMultiSine`, a *family*: one random member per system of a batched environment, drawn anew each
-  time that system's episode resets (:meth:`Trajectory.resample`), which is how training covers a workspace;
+* :class:`RandomMultiSine`, :class:`RandomPointToPoint` and :class:`RandomMixture` of them, *families*: one random
+  member per system of a batched environment, drawn anew each time that system's episode resets
+  (:meth:`Trajectory.resample`), which is how training covers a workspace;
 * :class:`TrajectoryStack`, several references side by side, element ``i`` of the batch tracking reference ``i``:
   a whole validation or test suite rolls out as one batched environment.
 """
@@ -480,6 +481,123 @@ class RandomMultiSine(Trajectory):
         curve = MultiSineTrajectory(flat(s.amplitude), flat(s.frequency), self.duration, phase=flat(s.phase),
                                     offset=flat(s.offset), rate=flat(s.rate))
         return SmoothStart(curve, self.ramp_time) if self.ramp_time > 0 else curve
+
+
+class RandomPointToPoint(Trajectory):
+    r"""A family of random point-to-point references: rest-to-rest moves between waypoints drawn uniformly in a box.
+
+    Each member starts at a random waypoint :math:`p_0` and makes ``moves`` minimum-jerk moves of equal length,
+    :math:`q_d = p_k + (p_{k+1} - p_k)\,s(x)` with :math:`s(x) = 10x^3 - 15x^4 + 6x^5` and
+    :math:`x = (t - kT)/T \in [0, 1]`, :math:`T` = ``duration / moves`` (at rest at every waypoint, peak speed
+    :math:`1.875\,|\Delta p| / T`, peak acceleration :math:`5.77\,|\Delta p| / T^2`). Where a sine family's
+    positions pile up about its offsets (a sine spends most of its time near its extremes, and the sum of
+    independent offsets and excursions rarely reaches a corner of the box), the waypoints fill the box uniformly,
+    so its corners are visited as often as its centre: the positions a model of ``D(q)`` and ``G(q)`` is fitted on.
+
+    Args:
+        n_dof: coordinates.
+        duration: seconds per member (an episode).
+        low, high: the box of the waypoints, each a scalar or ``n`` values.
+        moves: moves per member (``moves + 1`` waypoints).
+        batch_size: members (the environment's batch).
+        seed: seed of the first draw; later draws use the environment's generator.
+
+    Examples:
+        >>> import torch
+        >>> family = RandomPointToPoint(2, duration=4.0, low=-1.0, high=1.0, moves=2, batch_size=3)
+        >>> q, qd, _ = family(torch.tensor([[0.0], [2.0], [4.0]]))
+        >>> qd.abs().max().item(), bool((q.abs() <= 1).all())  # at rest at the waypoints, inside the box
+        (0.0, True)
+    """
+
+    def __init__(self, n_dof: int, duration: float, *, low: float | Sequence[float], high: float | Sequence[float],
+                 moves: int = 2, batch_size: int | Sequence[int] = (), seed: int = 0) -> None:
+        self.n_dof, self.duration = int(n_dof), _positive_duration("RandomPointToPoint", duration)
+        self.low, self.high = _as_vector(low, self.n_dof, "low"), _as_vector(high, self.n_dof, "high")
+        if (self.high <= self.low).any() or moves < 1:
+            raise ValueError(f"RandomPointToPoint: expected low < high and moves >= 1, got {self.low.tolist()}, "
+                             f"{self.high.tolist()} and {moves}.")
+        self.moves = int(moves)
+        self.batch_shape = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
+        self.waypoints = torch.zeros((*self.batch_shape, self.moves + 1, self.n_dof), dtype=F64)
+        self.resample(torch.ones(self.batch_shape, dtype=torch.bool), torch.Generator().manual_seed(seed))
+
+    def resample(self, mask, generator):
+        mask = torch.as_tensor(mask, dtype=torch.bool).reshape(self.batch_shape)
+        m = int(mask.sum())
+        if m:
+            u = torch.rand((m, self.moves + 1, self.n_dof), generator=generator, dtype=F64)
+            self.waypoints[mask] = self.low + (self.high - self.low) * u
+
+    def evaluate(self, t):
+        period = self.duration / self.moves
+        k = (t / period).floor().clamp(0, self.moves - 1)  # [..., *B, 1]: the move under way (the last one holds)
+        x = (t / period - k).clamp(0.0, 1.0)
+        # the waypoints broadcast over t's leading dims (a time axis in front of the batch, for a reference table)
+        points = self.waypoints.expand(*t.shape[:-1], self.moves + 1, self.n_dof)
+        index = k.long().unsqueeze(-1).expand(*t.shape[:-1], 1, self.n_dof)
+        start = points.gather(-2, index).squeeze(-2)
+        delta = points.gather(-2, index + 1).squeeze(-2) - start
+        s = x**3 * (10 - 15 * x + 6 * x**2)
+        ds = 30 * x**2 * (1 - x) ** 2 / period
+        dds = 60 * x * (1 - x) * (1 - 2 * x) / period**2
+        return start + delta * s, delta * ds, delta * dds
+
+
+class RandomMixture(Trajectory):
+    """A family whose members are drawn from several families: each system picks one at random at every reset.
+
+    The families must share ``n_dof``, ``duration`` and ``batch_shape``; every family is evaluated and each member
+    reads the one it picked (``probabilities``, default uniform).
+
+    Examples:
+        >>> import torch
+        >>> sines = RandomMultiSine(2, duration=5.0, amplitude=0.5, batch_size=6)
+        >>> moves = RandomPointToPoint(2, duration=5.0, low=-1.0, high=1.0, batch_size=6)
+        >>> mix = RandomMixture([sines, moves])
+        >>> t = torch.ones(6, 1)
+        >>> mix.choice.tolist()  # which family each member follows
+        [1, 1, 0, 1, 1, 1]
+        >>> torch.equal(mix(t)[0][mix.choice == 1], moves(t)[0][mix.choice == 1])
+        True
+    """
+
+    def __init__(self, families: Sequence[Trajectory], probabilities: Sequence[float] | None = None,
+                 seed: int = 0) -> None:
+        self.families = list(families)
+        keys = {(f.n_dof, f.duration, tuple(f.batch_shape)) for f in self.families}
+        if not self.families or len(keys) != 1:
+            raise ValueError(f"RandomMixture: expected families of one n_dof, duration and batch_shape, got {sorted(keys)}.")
+        first = self.families[0]
+        self.n_dof, self.duration, self.batch_shape = first.n_dof, first.duration, first.batch_shape
+        p = torch.ones(len(self.families), dtype=F64) if probabilities is None else torch.as_tensor(probabilities, dtype=F64)
+        if p.shape != (len(self.families),) or (p < 0).any() or p.sum() <= 0:
+            raise ValueError(f"RandomMixture: expected {len(self.families)} non-negative probabilities, got {p.tolist()}.")
+        self.probabilities = p / p.sum()
+        self.choice = torch.zeros(self.batch_shape, dtype=torch.long)
+        self._pick(torch.ones(self.batch_shape, dtype=torch.bool), torch.Generator().manual_seed(seed))
+
+    def _pick(self, mask, generator):
+        m = int(mask.sum())
+        if m:
+            self.choice[mask] = torch.multinomial(self.probabilities, m, replacement=True, generator=generator)
+
+    def resample(self, mask, generator):
+        mask = torch.as_tensor(mask, dtype=torch.bool).reshape(self.batch_shape)
+        for family in self.families:
+            family.resample(mask, generator)
+        self._pick(mask, generator)
+
+    def evaluate(self, t):
+        outs = [f.evaluate(t) for f in self.families]
+        pick = self.choice.unsqueeze(-1)  # [*B, 1]: broadcasts over t's leading dims and the coordinates
+        result = outs[0]
+        for j, out in enumerate(outs[1:], start=1):
+            result = tuple(torch.where(pick == j, o, r) for o, r in zip(out, result))
+        return result
+
+    def durations(self):
+        return self.families[0].durations()
 
 
 class TrajectoryStack(Trajectory):
