@@ -97,9 +97,9 @@ PLANS = {
             Method("adaptive", "Slotine-Li adaptive (structure known)", ("algo=adaptive",), (10000,)),
             Method("llearn", "**L-Learning**", ("algo=llearn",), (10000,)),
             Method("mppi-delan", "MPPI on DeLaN", ("algo=mppi", "algo.build.world_model=delan"), (10000,),
-                   one_seed=True, quick=False),
+                   quick=False),
             Method("mppi-mlp", "MPPI on MLP (PETS-like)", ("algo=mppi", "algo.build.world_model=mlp"), (10000,),
-                   one_seed=True, quick=False),
+                   quick=False),
         ],
     },
 }
