@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import _report
+import torch
 from _report import command, machine, run_training, stamp, write_section
 
 TOLERANCE = 1.1  # "within 1.1x the oracle": a method's median RMSE over the oracle's median RMSE
@@ -53,6 +54,10 @@ class Method:
 # this table's oracle and model-free rows are runs of their own, and its untrained / MLP rows are those of the
 # protocol runs at the full budget.
 _LLEARN = ("algo=llearn", "algo.ablations=[]")
+# L-Learning with a larger fitting budget (issue 8: the planar 3-link fit was under-trained at the default 1,000
+# updates per iteration and lr 0.003); the same plant steps, not the default recipe
+_FIT4X = Method("llearn-fit4x", "L-Learning, 4x updates (4000 per iteration, lr 0.01)",
+                ("algo=llearn", "algo.optim.lr=0.01", "algo.updates_per_iteration=4000"), (10000,), quick=False)
 PLANS = {
     "arm2dof": {
         "protocol_budget": 10000,  # L-Learning's runs of protocol-arm2dof.json
@@ -64,6 +69,7 @@ PLANS = {
             Method("adaptive", "Slotine-Li adaptive (structure known)", ("algo=adaptive",), (10000,)),
             Method("llearn", "**L-Learning**", _LLEARN, (2000, 5000, 10000),
                    per_budget={2000: ("collector.iterations=2",)}),
+            _FIT4X,
             Method("mppi-delan", "MPPI on DeLaN", ("algo=mppi", "algo.build.world_model=delan"), (10000,),
                    quick=False),
             Method("mppi-mlp", "MPPI on MLP (PETS-like)", ("algo=mppi", "algo.build.world_model=mlp"), (10000,),
@@ -96,6 +102,7 @@ PLANS = {
                    ("algo=sysid", "algo.build.identification_fraction=1.0"), (25, 100, 1000)),
             Method("adaptive", "Slotine-Li adaptive (structure known)", ("algo=adaptive",), (10000,)),
             Method("llearn", "**L-Learning**", ("algo=llearn",), (10000,)),
+            _FIT4X,
             Method("mppi-delan", "MPPI on DeLaN", ("algo=mppi", "algo.build.world_model=delan"), (10000,),
                    quick=False),
             Method("mppi-mlp", "MPPI on MLP (PETS-like)", ("algo=mppi", "algo.build.world_model=mlp"), (10000,),
@@ -255,6 +262,7 @@ def summarise(runs: dict[str, dict[int, list[dict]]], refs: list[str]) -> dict:
                 "rmse": rmse, "median": med, "ratio": {ref: med[ref] / oracle[ref] for ref in refs},
                 "diverged": sum(any(r["test"][ref]["diverged"] for ref in refs) for r in seeds),
                 "geomean_ratio": median(per_seed), "geomean_ratio_range": [min(per_seed), max(per_seed)],
+                "wall_s": median([r["wall_s"] for r in seeds]) if all("wall_s" in r for r in seeds) else None,
             }
         out[key] = rows
     return {"oracle": oracle, "methods": out}
@@ -346,6 +354,16 @@ def commentary(summary: dict, labels: dict[str, str], refs: list[str], reach: di
                              f"{_fmt(methods['llearn'][budget]['geomean_ratio'])} against MPPI-DeLaN's "
                              f"{_fmt(d_rows[budget]['geomean_ratio'])}: the same model family used by eq. (19) instead "
                              "of a planner.")
+    if "llearn" in methods and "llearn-fit4x" in methods:
+        for budget in sorted(set(methods["llearn"]) & set(methods["llearn-fit4x"])):
+            base, more = methods["llearn"][budget], methods["llearn-fit4x"][budget]
+            lower = [ref for ref in refs if more["median"][ref] < base["median"][ref]]
+            lines.append(f"- At T = {budget}, 4x the updates (the same plant steps) give L-Learning a geometric-mean ratio "
+                         f"of {_fmt(more['geomean_ratio'])} against {_fmt(base['geomean_ratio'])} with the default "
+                         f"recipe; lower median RMSE on {lower or 'no reference'}"
+                         + (f"; median wall time per run {more['wall_s']:.0f} s against {base['wall_s']:.0f} s (runs at "
+                            "different times and machine loads: an indication only)" if more["wall_s"] and base["wall_s"] else "")
+                         + ".")
     if "modelfree" in methods:
         mf = next(iter(methods["modelfree"].values()))
         lines.append(f"- The model-free law's geometric-mean ratio to the oracle is {_fmt(mf['geomean_ratio'])} "
@@ -549,6 +567,7 @@ def main() -> None:
     parser.add_argument("--extra-run", action="append", default=[], metavar="LABEL=PATH",
                         help="a finished run's eval.json (or its run directory) to add as a row, cached under LABEL")
     args = parser.parse_args()
+    torch.set_num_threads(1)  # what every run sets (threads: 1), so the header states it even when nothing runs
     methods = [m for m in PLANS[args.env]["methods"] if (args.methods is None or m.key in args.methods)
                and (m.quick or not args.quick)]
     if args.quick:
