@@ -1,6 +1,7 @@
 import importlib
 import json
 import math
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -161,3 +162,20 @@ def test_peer_tables_find_the_steps_to_the_oracle_from_a_cache(tmp_path, monkeyp
     assert "| oracle (true model, its own gains) | - | 0 | 3 |" in page
     assert "Not run yet" in page and "adaptive T=10000 (0 of 3 seeds)" in page
     assert "L-Learning at T = 10000: the 3 runs of `python benchmarks/protocol.py --env arm2dof` (today)" in page
+
+
+def test_fit_budget_refits_a_planar_log_and_reports_torque_errors_and_ratios(tmp_path, monkeypatch, capsys):
+    from llearn_torchrl.data import dataset_from_rollout, save_dataset
+    from llearn_torchrl.envs.planar import PlanarArm, PlanarArmEnv
+    from llearn_torchrl.envs.registry import joint_reference
+
+    family = joint_reference("random_sine", [0.0, 0.0], amplitude=0.5, offset=0.8, batch_size=(4,))
+    env = PlanarArmEnv(2, family, masses=1.0, lengths=0.7, batch_size=4)
+    log = dataset_from_rollout(env.rollout(24), env.control_dt, system=PlanarArm(2, masses=1.0, lengths=0.7))
+    save_dataset(log, tmp_path / "dataset.npz")
+    _script(monkeypatch, "fit_budget", str(tmp_path), "--updates", "10")
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert line.startswith("updates 10, lr 0.003: train torque MSE")
+    match = re.search(r"torque error \(N m\) \[([^\]]*)\]; RMSE / oracle \[([^\]]*)\]", line)
+    errors, ratios = ([float(x) for x in group.split(",")] for group in match.groups())
+    assert len(errors) == len(ratios) == 5 and all(math.isfinite(e) and e > 0 for e in errors)
