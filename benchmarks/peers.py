@@ -103,6 +103,8 @@ PLANS = {
             Method("adaptive", "Slotine-Li adaptive (structure known)", ("algo=adaptive",), (10000,)),
             Method("llearn", "**L-Learning**", ("algo=llearn",), (10000,)),
             _FIT4X,
+            Method("llearn-fit4x-mix", "L-Learning, 4x updates, trained on random_mix",
+                   (*_FIT4X.overrides, "env.train_trajectory=random_mix"), (10000,), quick=False),
             Method("mppi-delan", "MPPI on DeLaN", ("algo=mppi", "algo.build.world_model=delan"), (10000,),
                    quick=False),
             Method("mppi-mlp", "MPPI on MLP (PETS-like)", ("algo=mppi", "algo.build.world_model=mlp"), (10000,),
@@ -354,12 +356,14 @@ def commentary(summary: dict, labels: dict[str, str], refs: list[str], reach: di
                              f"{_fmt(methods['llearn'][budget]['geomean_ratio'])} against MPPI-DeLaN's "
                              f"{_fmt(d_rows[budget]['geomean_ratio'])}: the same model family used by eq. (19) instead "
                              "of a planner.")
-    if "llearn" in methods and "llearn-fit4x" in methods:
-        for budget in sorted(set(methods["llearn"]) & set(methods["llearn-fit4x"])):
-            base, more = methods["llearn"][budget], methods["llearn-fit4x"][budget]
+    for variant in ("llearn-fit4x", "llearn-fit4x-mix"):
+        if "llearn" not in methods or variant not in methods:
+            continue
+        for budget in sorted(set(methods["llearn"]) & set(methods[variant])):
+            base, more = methods["llearn"][budget], methods[variant][budget]
             lower = [ref for ref in refs if more["median"][ref] < base["median"][ref]]
-            lines.append(f"- At T = {budget}, 4x the updates (the same plant steps) give L-Learning a geometric-mean ratio "
-                         f"of {_fmt(more['geomean_ratio'])} against {_fmt(base['geomean_ratio'])} with the default "
+            lines.append(f"- At T = {budget}, {labels[variant]} (the same plant steps): geometric-mean ratio "
+                         f"{_fmt(more['geomean_ratio'])} against {_fmt(base['geomean_ratio'])} with the default "
                          f"recipe; lower median RMSE on {lower or 'no reference'}"
                          + (f"; median wall time per run {more['wall_s']:.0f} s against {base['wall_s']:.0f} s (runs at "
                             "different times and machine loads: an indication only)" if more["wall_s"] and base["wall_s"] else "")
