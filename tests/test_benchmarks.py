@@ -179,3 +179,20 @@ def test_fit_budget_refits_a_planar_log_and_reports_torque_errors_and_ratios(tmp
     match = re.search(r"torque error \(N m\) \[([^\]]*)\]; RMSE / oracle \[([^\]]*)\]", line)
     errors, ratios = ([float(x) for x in group.split(",")] for group in match.groups())
     assert len(errors) == len(ratios) == 5 and all(math.isfinite(e) and e > 0 for e in errors)
+
+
+def test_fresh_splines_scores_a_saved_planar_controller_against_the_same_gains_oracle(tmp_path, monkeypatch, capsys):
+    from llearn_torchrl.checkpoint import controller_state, save_atomic
+    from llearn_torchrl.models import DeLaN
+    from llearn_torchrl.modules import LyapunovController
+
+    torch.manual_seed(0)
+    model = DeLaN(2, hidden_sizes=(8,))
+    kwargs = {"Lambda": 24.0, "H": 5.0, "action_low": -20.0, "action_high": 20.0}
+    state = controller_state(LyapunovController(model, **kwargs), env="planar", trajectory="spline", algo="llearn",
+                             model_kwargs={"hidden_sizes": [8]}, controller_kwargs=kwargs)
+    save_atomic(state, tmp_path / "checkpoint.pt")
+    _script(monkeypatch, "fresh_splines", str(tmp_path), "--seeds", "7", "8")
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    ratios = re.search(r"\['spline_7', 'spline_8'\]: \[([^\]]*)\], geometric mean", line).group(1).split(",")
+    assert len(ratios) == 2 and all(float(r) > 1 for r in ratios)  # an untrained model tracks worse than the plant's
