@@ -45,9 +45,7 @@ def tracking_ratios(path: Path, n: int, references: dict, plant: dict) -> dict[s
     """Test RMSE of the law on the fitted model over the true model's, both at the fitted model's gains."""
     env = PlanarArmEnv(n, TrajectoryStack(references), batch_size=len(references), **plant)
     learned, _ = load_fitted_controller(path, env)
-    gains = {k: torch.as_tensor(v) for k, v in learned.gains().items() if k in ("Lambda", "H", "A") and v is not None}
-    oracle = LyapunovController(env.system, **gains, alpha=(5.0, 0.1, 1.0), action_low=learned.action_low,
-                                action_high=learned.action_high)
+    oracle = LyapunovController(env.system, **learned.gains())
     fitted = evaluate_suite(learned.wrap_env(env), learned).metrics
     env = PlanarArmEnv(n, TrajectoryStack(references), batch_size=len(references), **plant)
     true = evaluate_suite(oracle.wrap_env(env), oracle).metrics

@@ -273,9 +273,7 @@ def crazyflie_trajectory(name: str, *, batch_size=(), **overrides) -> Trajectory
         return RandomMultiSine(**{**family, "batch_size": batch_size, **overrides})
     if name == "random_mix":
         sines = RandomMultiSine(**{**family, "batch_size": batch_size, **overrides})
-        reach = sines.amplitude.tolist()
-        moves = RandomPointToPoint(3, sines.duration, low=[-a for a in reach], high=reach, moves=4, batch_size=batch_size)
-        return RandomMixture([sines, moves])
+        return RandomMixture([sines, RandomPointToPoint.covering(sines)])
     if name == "validation_attitude":
         return RandomMultiSine(**{**family, "batch_size": 1, "seed": 1000, **overrides}).member(0)
     raise ValueError(f"Unknown Crazyflie trajectory {name!r}: expected one of {list(CRAZYFLIE_TRAJECTORIES)}.")

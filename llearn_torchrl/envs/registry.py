@@ -128,10 +128,8 @@ def joint_reference(name: str, nominal, *, amplitude: float, offset: float, freq
     if name == "random_sine":
         return RandomMultiSine(**family, batch_size=batch_size)
     if name == "random_mix":
-        reach = offset + amplitude
-        moves = RandomPointToPoint(n, 5.0, low=(nominal - reach).tolist(), high=(nominal + reach).tolist(), moves=4,
-                                   batch_size=batch_size)
-        return RandomMixture([RandomMultiSine(**family, batch_size=batch_size), moves])
+        sines = RandomMultiSine(**family, batch_size=batch_size)
+        return RandomMixture([sines, RandomPointToPoint.covering(sines)])
     if name == "validation_sine":
         return RandomMultiSine(**family, batch_size=1, seed=1000).member(0)
     raise ValueError(f"Unknown joint reference {name!r}: expected one of {list(JOINT_SUITE)}.")

@@ -522,6 +522,14 @@ class RandomPointToPoint(Trajectory):
         self.waypoints = torch.zeros((*self.batch_shape, self.moves + 1, self.n_dof), dtype=F64)
         self.resample(torch.ones(self.batch_shape, dtype=torch.bool), torch.Generator().manual_seed(seed))
 
+    @classmethod
+    def covering(cls, sines: RandomMultiSine, moves: int = 4, seed: int = 0) -> RandomPointToPoint:
+        """The family over the box ``sines`` reaches (its offset range widened by its amplitude), with its members'
+        duration and batch shape: the point-to-point half of a box-filling :class:`RandomMixture`."""
+        return cls(sines.n_dof, sines.duration, low=(sines.offset_low - sines.amplitude).tolist(),
+                   high=(sines.offset_high + sines.amplitude).tolist(), moves=moves, batch_size=sines.batch_shape,
+                   seed=seed)
+
     def resample(self, mask, generator):
         mask = torch.as_tensor(mask, dtype=torch.bool).reshape(self.batch_shape)
         m = int(mask.sum())
