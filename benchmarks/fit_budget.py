@@ -5,10 +5,10 @@ simulator's accelerations) at a given budget, then reports, along each test refe
 the RMS of the learned torque's error against the true ``PlanarArm.inverse_dynamics``, and the test RMSE of the law
 on the refitted model over the oracle's under the same gains (the rule's, from the refitted model at the log's
 configurations, as ``load_fitted_controller`` sizes them). No plant step of its own is counted: a diagnosis, not a
-method. It prints; nothing is written to docs/.
+method. It prints; ``--write`` also writes the table to section ``fit-budget`` of docs/results.md.
 
     python -m llearn_torchrl.train +env=planar env.n_links=3 save_dataset=true hydra.run.dir=runs/p3
-    python benchmarks/fit_budget.py runs/p3 --updates 5000 20000 --lr 0.003 0.01
+    python benchmarks/fit_budget.py runs/p3 --updates 5000 20000 --lr 0.003 0.01 [--write]
 """
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import torch
+from _report import command, machine, stamp, write_section
 
 from llearn_torchrl.data import load_dataset
 from llearn_torchrl.envs import TrajectoryStack
@@ -60,6 +61,7 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=512)
     parser.add_argument("--masses", type=float, default=1.0, help="the run's env.kwargs.masses")
     parser.add_argument("--lengths", type=float, default=0.7, help="the run's env.kwargs.lengths")
+    parser.add_argument("--write", action="store_true", help="write the table to docs/results.md")
     args = parser.parse_args()
     torch.set_num_threads(1)
     dataset = load_dataset(args.run / "dataset.npz")
@@ -68,6 +70,7 @@ def main() -> None:
     arm = PlanarArm(n, **plant)
     references = {name: joint_reference(name, [0.0] * n, amplitude=0.5, offset=0.8) for name in JOINT_PROTOCOL["test"]}
     print(f"{args.run}: {len(dataset)} samples, {n} joints; columns: {list(references)}")
+    rows = []
     for lr in args.lr:
         for updates in args.updates:
             started = time.perf_counter()
@@ -82,6 +85,30 @@ def main() -> None:
                   f"torque error (N m) {[round(e, 3) for e in errors.values()]}; "
                   f"RMSE / oracle {[round(r, 2) for r in ratios.values()]} ({time.perf_counter() - started:.0f} s)",
                   flush=True)
+            rows.append({"updates": updates, "lr": lr, "train_torque_mse": result.metrics["train_torque_mse"],
+                         "torque_error": errors, "ratio": ratios})
+    if args.write:
+        write(rows, args.run, len(dataset), list(references))
+
+
+def write(rows: list[dict], run: Path, samples: int, names: list[str]) -> None:
+    head = " | ".join(names)
+    lines = [
+        "## Planar arms: refitting a run's own log at other budgets (issue 8)", "",
+        f"Command: `{command()}` — {stamp()} — {machine()}. The log: the {samples} plant steps of the run in `{run}` "
+        "(scratch space, not kept), refitted offline with the simulator's accelerations; no plant step of its own. "
+        "Torque error: RMS over the reference's steps and joints of the refitted model's inverse dynamics minus the "
+        "true arm's, in N m. Ratio: tracking RMSE on the refitted model over the true model's, under the gains the rule "
+        "derives from the refitted model. A diagnosis of one run's fit, not a comparison of methods: the ablation rows "
+        "(model-free, untrained, black-box MLP) for these references are in the peers-planar table.", "",
+        f"| updates | lr | train torque MSE | torque error: {head} | RMSE / oracle: {head} |",
+        "|---|---|---|" + "---|" * (2 * len(names)),
+    ]
+    lines += [f"| {r['updates']} | {r['lr']} | {r['train_torque_mse']:.3g} | "
+              + " | ".join(f"{v:.3g}" for v in r["torque_error"].values()) + " | "
+              + " | ".join(f"{v:.3g}" for v in r["ratio"].values()) + " |" for r in rows]
+    write_section("fit-budget", "\n".join(lines), {"run": str(run), "samples": samples, "rows": rows,
+                                                     "machine": machine(), "date": stamp()})
 
 
 if __name__ == "__main__":
