@@ -172,6 +172,7 @@ def fit_model(
     diagonal_shift: float = 1.0,
     diagonal_min: float = 0.1,
     energy_scale: float | None = None,
+    learn_energy_scale: bool = False,
     force_scale: float | Sequence[float] | None = None,
     lr: float = 3e-3,
     warmup_updates: int | None = None,
@@ -198,7 +199,8 @@ def fit_model(
         acceleration, window, polyorder, smooth_velocities, time_tolerance, trim: where ``qddot`` comes from
             (:func:`prepare_accelerations`); with estimated derivatives ``trim`` drops each episode's first and last
             ``window // 2`` samples, whose off-centre estimates are the worst, from training and test alike.
-        hidden_sizes, activation, epsilon, diagonal_shift, diagonal_min: the model (:func:`make_model`).
+        hidden_sizes, activation, epsilon, diagonal_shift, diagonal_min, learn_energy_scale: the model
+            (:func:`make_model`).
         angular: which coordinates are angles; ``None`` takes ``metadata["angular"]`` or else all ``True``.
         energy_scale, force_scale: ``None`` estimates them from the training episodes (:func:`estimate_scales`).
         lr, warmup_updates, final_lr_fraction, weight_decay, grad_clip: the optimiser; ``warmup_updates=None`` is
@@ -241,7 +243,7 @@ def fit_model(
 
     model_kwargs = {"hidden_sizes": [int(h) for h in hidden_sizes], "activation": activation, "angular": angular,
                     "epsilon": epsilon, "diagonal_shift": diagonal_shift, "diagonal_min": diagonal_min,
-                    "energy_scale": energy_scale}
+                    "energy_scale": energy_scale, "learn_energy_scale": bool(learn_energy_scale)}
     model = make_model(n, **model_kwargs)
     untrained = evaluate_model(model, test)["torque_mse"]
 

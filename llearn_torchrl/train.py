@@ -35,6 +35,7 @@ from llearn_torchrl.envs.trajectories import TrajectoryStack
 from llearn_torchrl.evaluation import evaluate_controllers, evaluate_suite, evaluate_tracking
 from llearn_torchrl.models import InverseDynamicsMLP, ModelFree
 from llearn_torchrl.modules.controller import LyapunovController
+from llearn_torchrl.modules.exploration import inertia_noise_scale
 from llearn_torchrl.modules.gains import lyapunov_gains
 from llearn_torchrl.objectives.delan_loss import DeLaNLoss
 from llearn_torchrl.plotting import plot_suite, plot_tracking
@@ -55,6 +56,7 @@ from llearn_torchrl.trainers.llearn import LLearningTrainer
 
 PROTOCOLS = ("split", "paper")
 ABLATIONS = ("oracle", "modelfree", "untrained", "mlp")
+NOISE_SHAPES = ("force", "inertia")
 
 
 def _plain(node):
@@ -141,6 +143,8 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     torch.set_num_threads(cfg.threads)
     if cfg.protocol not in PROTOCOLS:
         raise ValueError(f"protocol: expected one of {PROTOCOLS}, got {cfg.protocol!r}.")
+    if cfg.algo.get("noise_shape", "force") not in NOISE_SHAPES:
+        raise ValueError(f"algo.noise_shape: expected one of {NOISE_SHAPES}, got {cfg.algo.noise_shape!r}.")
     resolve_device(cfg.get("device", "cpu"))  # a cuda request on a machine without one fails here, before any work
     env_name = cfg.env.name
     env_kwargs = _plain(cfg.env.get("kwargs")) or {}
@@ -352,13 +356,19 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
         recorder = DatasetRecorder(test_env.control_dt, system=task.true_model(),
                                    coordinate_names=test_env.coordinate_names, angular=task.angular,
                                    metadata={"env": task.name, "algo": cfg.algo.name, "seed": int(cfg.seed)})
-    rule = None if manual else partial(lyapunov_gains, q=_workspace(task, roles["train"]).to(device),
-                                       control_dt=test_env.control_dt, **gain_settings)
+    workspace = _workspace(task, roles["train"]).to(device)
+    rule = None if manual else partial(lyapunov_gains, q=workspace, control_dt=test_env.control_dt, **gain_settings)
     initial = manual or rule(model)
     controller = make_controller(model, test_env, **initial, alpha=_alpha(cfg)).to(device)
     build = partial(_wrapped_env, controller, task, roles["train"], systems // workers, {**collect_kwargs, **on_device})
-    noise = make_noise(test_env, sigma_init=_noise_sigma(cfg, test_env), total_frames=frames,
-                       frames_per_batch=per_batch).to(device)
+    shape = "force" if paper else str(algo.get("noise_shape", "force"))
+    sigma, noise_rule = _noise_sigma(cfg, test_env), None
+    if shape == "inertia" and cfg.noise.sigma_init is None:  # a given sigma_init is then an acceleration, kept
+        noise_rule = partial(inertia_noise_scale, q=workspace, action_high=test_env.action_high.to(device),
+                             fraction=float(algo.noise_fraction))
+        sigma = [noise_rule(model)] * test_env.n_dof
+    noise = make_noise(test_env, sigma_init=sigma, total_frames=frames, frames_per_batch=per_batch,
+                       inertia=model if shape == "inertia" else None).to(device)
     state = _resume_state(cfg, out_dir)
     done = 0 if state is None else state["collected"]
     collector = None
@@ -390,7 +400,7 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
         logger=logger, progress=cfg.progress, noise=noise, on_iteration=_checkpointer(cfg, out_dir),
         select_by=algo.select_by, store_validation=not paper, gain_rule=rule, identification=excitation,
         calibrate=bool(identification) and auto_inertia,
-        transition_sink=None if recorder is None else lambda data: recorder.add(data.cpu()),
+        transition_sink=None if recorder is None else lambda data: recorder.add(data.cpu()), noise_rule=noise_rule,
     )
     if state is not None:
         trainer.load_state_dict(state)

@@ -196,3 +196,43 @@ def test_fresh_splines_scores_a_saved_planar_controller_against_the_same_gains_o
     line = capsys.readouterr().out.strip().splitlines()[-1]
     ratios = re.search(r"\['spline_7', 'spline_8'\]: \[([^\]]*)\], geometric mean", line).group(1).split(",")
     assert len(ratios) == 2 and all(float(r) > 1 for r in ratios)  # an untrained model tracks worse than the plant's
+
+
+def test_chain_fit_collects_both_noise_shapes_and_fits_each_unit(monkeypatch, capsys):
+    _script(monkeypatch, "chain_fit", "--links", "2", "--updates", "3", "--steps", "30", "--units", "2")
+    rows = [eval(line, {"inf": math.inf}) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
+    assert [(r["noise"], r["unit"]) for r in rows] == [
+        (noise, unit) for noise in ("force", "inertia") for unit in ("estimated", "estimated x learned factor", "fixed 2")]
+    assert all(r["samples"] > 0 and math.isfinite(r["train"]) and math.isfinite(r["test"]) for r in rows)
+    assert [r["energy_scale"] for r in rows if r["unit"] == "fixed 2"] == [2.0, 2.0]
+
+
+def _eval(path: Path, ratio: float, modelfree: float, overrides: list[str]) -> Path:
+    """A finished run's eval.json: two test references, the oracle at 0.01 on both."""
+    (path / ".hydra").mkdir(parents=True)
+    (path / ".hydra" / "overrides.yaml").write_text("".join(f"- {o}\n" for o in overrides))
+    ref = lambda rmse: {"rmse": rmse, "itae": 10 * rmse, "diverged": False}  # noqa: E731
+    (path / "eval.json").write_text(json.dumps({
+        "env": "planar", "seed": 0, "samples": 100, "validation": {"rmse": 0.5}, "selected_iteration": 2, "wall_s": 9.0,
+        "test": {"a": ref(0.01 * ratio), "b": ref(0.02 * ratio)},
+        "ablations": {"oracle": {"a": ref(0.01), "b": ref(0.02)},
+                      "modelfree": {"a": ref(0.01 * modelfree), "b": ref(0.02)}}}))
+    return path
+
+
+def test_runs_table_reads_the_ratios_marks_and_overrides_off_eval_json(tmp_path, monkeypatch, capsys):
+    first = _eval(tmp_path / "x", 2.0, 4.0, ["+env=planar", "seed=0", "logger=none", "algo.noise_shape=inertia"])
+    second = _eval(tmp_path / "y", 8.0, 1.0, ["+env=planar"])
+    _script(monkeypatch, "runs_table", str(first), str(second))
+    out = capsys.readouterr().out
+    assert "RMSE / oracle: a* | b |" in out  # a discriminates (model-free 4x the oracle in one run), b never does
+    # ratios a, b, geo; ITAE a, b; then the model-free geometric mean (sqrt(4 * 1)), no untrained or MLP row
+    assert "| `+env=planar seed=0 algo.noise_shape=inertia` | 0 | 100 | 0.5 | 2 | 9 | 2 | 2 | 2 | 2 | 2 | 2 | - | - |" in out
+    assert "| `+env=planar` | 0 | 100 | 0.5 | 2 | 9 | 8 | 8 | 8 | 8 | 8 | 1 | - | - |" in out
+    (tmp_path / "z").mkdir()
+    try:
+        _script(monkeypatch, "runs_table", str(tmp_path / "z"))
+    except FileNotFoundError as err:
+        assert "no eval.json" in str(err)
+    else:
+        raise AssertionError("a directory without eval.json must be refused")

@@ -6,11 +6,34 @@ from llearn_torchrl.models import DeLaN
 
 
 @pytest.fixture(params=[(2, True, "softplus", {}),
-                        (3, [True, False, True], "tanh", {"diagonal_shift": 1.0, "diagonal_min": 0.1, "energy_scale": 1e-3})],
-                ids=["arm-like", "mixed-scaled"])
+                        (3, [True, False, True], "tanh", {"diagonal_shift": 1.0, "diagonal_min": 0.1, "energy_scale": 1e-3}),
+                        (3, True, "tanh", {"energy_scale": 0.3, "learn_energy_scale": True})],
+                ids=["arm-like", "mixed-scaled", "learned-scale"])
 def model(request):
     n, angular, activation, kwargs = request.param
-    return DeLaN(n, hidden_sizes=(16, 16), angular=angular, activation=activation, **kwargs).double()
+    model = DeLaN(n, hidden_sizes=(16, 16), angular=angular, activation=activation, **kwargs).double()
+    if model.learn_energy_scale:  # away from its initial 0, so every path must carry the factor
+        with torch.no_grad():
+            model.log_energy_gain.fill_(0.7)
+    return model
+
+
+def test_learned_energy_factor_scales_every_term_and_trains():
+    torch.manual_seed(0)
+    model = DeLaN(2, hidden_sizes=(8,), energy_scale=0.5, learn_energy_scale=True).double()
+    fixed = DeLaN(2, hidden_sizes=(8,), energy_scale=0.5).double()
+    fixed.load_state_dict(model.state_dict(), strict=False)
+    q, qdot, qddot = _states(2)
+    with torch.no_grad():
+        model.log_energy_gain.fill_(torch.log(torch.tensor(2.0)))
+    for learned, base in zip(model.terms(q, qdot), fixed.terms(q, qdot)):
+        torch.testing.assert_close(learned, 2 * base)
+    for method in ("structured", "hessian"):
+        torch.testing.assert_close(model.inverse_dynamics(q, qdot, qddot, method=method),
+                                   2 * fixed.inverse_dynamics(q, qdot, qddot, method=method))
+    grad, = torch.autograd.grad(model.inverse_dynamics(q, qdot, qddot).square().sum(), [model.log_energy_gain])
+    assert grad != 0 and "log_energy_gain" in dict(model.named_parameters())
+    assert "log_energy_gain" not in dict(fixed.named_parameters())
 
 
 def _states(n, batch=32):

@@ -8,7 +8,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from llearn_torchrl.envs import Arm2DOFEnv, RigidBodyTrackingEnv, SineTrajectory, TwoLinkArm
 from llearn_torchrl.evaluation import evaluate_tracking
 from llearn_torchrl.models import DeLaN
-from llearn_torchrl.modules import AnnealedGaussianNoise, LyapunovController
+from llearn_torchrl.modules import AnnealedGaussianNoise, LyapunovController, inertia_noise_scale
 
 
 def _controller(model=None, **kw):
@@ -99,6 +99,48 @@ def test_noise_is_clipped_to_actuator_limits():
     with set_exploration_type(ExplorationType.RANDOM):
         out = noise(TensorDict(action=torch.zeros(1000, 2), batch_size=[1000]))["action"]
     assert out.abs().max() <= 1.0 and out.std() > 0.5
+
+
+class _FixedInertia(torch.nn.Module):
+    """A coupled mass matrix that depends on q (a 2x heavier first joint where q_1 > 0)."""
+
+    n_dof = 2
+
+    def mass_matrix(self, q):
+        base = torch.tensor([[4.0, 1.0], [1.0, 0.5]], dtype=q.dtype)
+        return base * torch.where(q[..., :1] > 0, 2.0, 1.0).unsqueeze(-1)
+
+
+def test_inertia_shaped_noise_is_the_mass_matrix_times_acceleration_noise():
+    """u' - u = D(q) eps, eps ~ N(0, sigma^2): its covariance is sigma^2 D D^T at each state, and no noise in eval."""
+    torch.manual_seed(0)
+    noise = AnnealedGaussianNoise(0.5, total_frames=10**8, frames_per_batch=10**6, action_low=-1e3, action_high=1e3,
+                                  inertia=_FixedInertia())
+    assert "q" in noise.in_keys
+    for sign, factor in ((-1.0, 1.0), (1.0, 2.0)):
+        sigma = float(noise.sigma)
+        q = torch.full((200_000, 2), sign)
+        with set_exploration_type(ExplorationType.RANDOM):
+            du = noise(TensorDict(action=torch.zeros(200_000, 2), q=q, batch_size=[200_000]))["action"]
+        D = factor * torch.tensor([[4.0, 1.0], [1.0, 0.5]])
+        assert torch.allclose(du.T.cov(), sigma**2 * D @ D.T, rtol=0.03, atol=0.01)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = TensorDict(action=torch.zeros(5, 2), q=torch.ones(5, 2), batch_size=[5])
+        assert noise(td)["action"].abs().max() == 0
+
+
+def test_inertia_noise_scale_keeps_every_joint_within_its_share_of_the_limit():
+    model, q = _FixedInertia(), torch.cat([torch.full((19, 2), -1.0), torch.full((1, 2), 1.0)])
+    rows = torch.tensor([[4.0, 1.0], [1.0, 0.5]]).norm(dim=-1)  # the 90 % quantile sees the lighter states only
+    limits = torch.tensor([30.0, 3.0])
+    scale = inertia_noise_scale(model, q, limits, 0.15)
+    assert scale == pytest.approx(float((0.15 * limits / rows).min()), rel=1e-6)
+    assert (scale * rows <= 0.15 * limits + 1e-9).all() and torch.isclose(scale * rows, 0.15 * limits).any()
+    assert inertia_noise_scale(model, q, limits, 0.15, quantile=1.0) == pytest.approx(scale / 2, rel=1e-6)
+    with pytest.raises(ValueError, match="fraction > 0"):
+        inertia_noise_scale(model, q, limits, 0.0)
+    with pytest.raises(ValueError, match="shape"):
+        inertia_noise_scale(model, q[:, :1], limits, 0.1)
 
 
 def test_noisy_policy_in_sequence():

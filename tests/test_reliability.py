@@ -1,5 +1,6 @@
 """Bad input, diverging simulations and NaN losses: each fails loudly or is handled, never silently."""
 import sys
+from functools import partial
 
 import pytest
 import torch
@@ -18,6 +19,7 @@ from llearn_torchrl import (
 )
 from llearn_torchrl.checkpoint import load_controller, save_atomic
 from llearn_torchrl.envs import Arm2DOFEnv, TwoLinkArm, arm_trajectory
+from llearn_torchrl.modules import inertia_noise_scale
 
 
 def _entry(tmp_path, *overrides, env="+env=arm2dof") -> str:
@@ -35,6 +37,7 @@ def _entry(tmp_path, *overrides, env="+env=arm2dof") -> str:
     (["env.test_trajectories=[sine,validation_sine]"], "more than one role"),
     (["controller.H=5.0"], "set both Lambda and H"),
     (["noise.sigma_init=-1.0"], "sigma_init must be finite and >= 0"),
+    (["algo.noise_shape=velocity"], "algo.noise_shape: expected one of ('force', 'inertia')"),
 ])
 def test_invalid_configuration_stops_before_any_work(tmp_path, overrides, message):
     text = _entry(tmp_path, *overrides)
@@ -79,15 +82,35 @@ def test_controller_refuses_to_emit_nan():
 
 def _trainer(env, model, total=192, per_batch=96, **kwargs):
     controller = make_controller(model, env, Lambda=20.0, H=5.0)
-    noise = make_noise(env, sigma_init=kwargs.pop("sigma", 30.0), total_frames=total, frames_per_batch=per_batch)
+    noise = make_noise(env, sigma_init=kwargs.pop("sigma", 30.0), total_frames=total, frames_per_batch=per_batch,
+                       inertia=kwargs.pop("inertia", None))
     return LLearningTrainer(
         collector=make_collector(env, controller, noise, frames_per_batch=per_batch, total_frames=total),
         loss_module=DeLaNLoss(model, control_dt=1 / 48), optimizer=make_optimizer(model, lr=1e-3),
         replay_buffer=make_replay_buffer(10 * total, 32), controller=controller,
         # a 1 s quintic (48 steps) validates: these tests are about what the trainer does with its scores, and a
         # batch-1 validation rollout of the 10 s one took most of their time
-        validation_env=Arm2DOFEnv(arm_trajectory("quintic", move_time=0.5, duration=1.0)), progress=False, **kwargs,
+        validation_env=Arm2DOFEnv(arm_trajectory("quintic", move_time=0.5, duration=1.0)), progress=False,
+        noise=noise, **kwargs,
     )
+
+
+def test_noise_rule_resizes_the_inertia_shaped_noise_after_every_update_round():
+    """``noise_rule`` writes I_0 from the model after each round (identification included), and it is saved."""
+    env, model = Arm2DOFEnv("quintic", batch_size=8), DeLaN(2, hidden_sizes=(8,))
+    q = torch.zeros(4, 2)
+    rule = partial(inertia_noise_scale, q=q, action_high=env.action_high, fraction=0.15)
+    seen = []
+    trainer = _trainer(env, model, updates_per_iteration=3, sigma=1.0, inertia=model, select_by="last",
+                       noise_rule=lambda m: seen.append(rule(m)) or seen[-1])
+    trainer.train()
+    assert len(seen) == 2 and seen[0] != seen[1]  # one per update round: the model moved between them
+    assert torch.allclose(trainer.noise.sigma_init, torch.tensor(rule(model)))
+    assert torch.allclose(trainer.state_dict()["noise"]["sigma_init"], torch.tensor(seen[-1]))
+    with pytest.raises(ValueError, match="noise_rule needs"):
+        LLearningTrainer(collector=None, loss_module=trainer.loss_module, optimizer=trainer.optimizer,
+                         replay_buffer=trainer.replay_buffer, controller=trainer.controller,
+                         validation_env=trainer.validation_env, updates_per_iteration=1, noise_rule=rule)
 
 
 def test_diverging_episodes_are_dropped_counted_and_training_goes_on():

@@ -62,12 +62,20 @@ def test_every_shipped_task_names_its_references_and_builds_its_envs(name):
 
 
 def test_planar_three_links_from_the_command(tmp_path):
+    """With the options beyond the paper for chains (inertia-shaped noise, a learned energy factor) switched on."""
     result = run_in_process(tmp_path, "+env=planar", "env.n_links=3", "collector.total_frames=1500", "collector.iterations=2",
                             "algo.updates_per_iteration=20", "env.test_trajectories=[fast_sine]",
+                            "algo.noise_shape=inertia", "algo.model.learn_energy_scale=true",
                             "algo.ablations=[oracle]", "logger=none", "plot=false", "progress=false")
     assert result["env"] == "planar" and len(result["gains"]["Lambda"]) == 3
     assert result["samples"] == result["identification_steps"] + result["collected"] + result["validation_steps"] <= 1500
     assert result["ablations"]["oracle"]["fast_sine"]["rmse"] < 0.01
+    trainer = torch.load(tmp_path / "state.pt", weights_only=False)["trainer"]
+    assert "log_energy_gain" in trainer["model"]
+    # the noise is one acceleration for every joint, re-derived from the model (not 15 % of the 46 N m limits)
+    sigma = trainer["noise"]["sigma_init"]
+    assert torch.isfinite(sigma).all() and (sigma > 0).all() and (sigma == sigma[0]).all()
+    assert not torch.isclose(sigma[0], torch.tensor(0.15 * 46.35), rtol=0.01)
 
 
 def test_the_iiwa_from_the_command(tmp_path):

@@ -55,6 +55,11 @@ class DeLaN(LagrangianSystem):
         energy_scale: the networks work in units of this scale: :math:`\hat L = s\,(\tfrac12 \dot q^\top (\hat R
             \hat R^\top + \epsilon I) \dot q - \hat P_{net})`. Set it to the system's typical inertia (1 for the
             arm, ~1e-5 kg m^2 for the Crazyflie) so the networks' outputs stay of order one.
+        learn_energy_scale: beyond the paper, learn a factor on ``energy_scale``: :math:`s = s_0 e^{\gamma}` with
+            :math:`\gamma` a parameter (0 at first). An estimated unit can be far off the one the networks need: on
+            a 5-link arm, whose inertia's eigenvalues span 1,350x, the identified geometric mean (0.16) left the
+            networks to produce outputs ~100, and a 3,000-update fit missed 38 % of the torque; with the factor
+            learned it missed 1.6 % (``docs/planar.md``).
 
     Examples:
         >>> import torch
@@ -77,6 +82,7 @@ class DeLaN(LagrangianSystem):
         diagonal_shift: float = 0.0,
         diagonal_min: float = 0.0,
         energy_scale: float = 1.0,
+        learn_energy_scale: bool = False,
     ) -> None:
         super().__init__()
         if n_dof < 1:
@@ -91,6 +97,9 @@ class DeLaN(LagrangianSystem):
             raise ValueError(f"DeLaN: energy_scale must be > 0, got {energy_scale}.")
         self.diagonal_shift, self.diagonal_min = float(diagonal_shift), float(diagonal_min)
         self.energy_scale = float(energy_scale)
+        self.learn_energy_scale = bool(learn_energy_scale)
+        if self.learn_energy_scale:
+            self.log_energy_gain = nn.Parameter(torch.zeros(()))
         angular = [bool(angular)] * n_dof if isinstance(angular, bool) else [bool(a) for a in angular]
         if len(angular) != n_dof:
             raise ValueError(f"DeLaN: expected {n_dof} entries in angular, got {len(angular)}.")
@@ -189,15 +198,19 @@ class DeLaN(LagrangianSystem):
         return R, (jpacked @ self._scatter).unflatten(-1, (n, n)), sig
 
     # --------------------------------------------------------- public terms
+    def scale(self) -> torch.Tensor | float:
+        """The energy unit in use: ``energy_scale``, times the learned factor with ``learn_energy_scale``."""
+        return self.energy_scale * self.log_energy_gain.exp() if self.learn_energy_scale else self.energy_scale
+
     def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
         r""":math:`\hat D(q) = \hat R \hat R^\top + \epsilon I` (eq. 13), ``[*B, n, n]``."""
         R, _, _ = self._factor(self._features(q, False)[0], None)
         eye = torch.eye(self.n_dof, dtype=q.dtype, device=q.device)
-        return self.energy_scale * (R @ R.transpose(-1, -2) + self.epsilon * eye)
+        return self.scale() * (R @ R.transpose(-1, -2) + self.epsilon * eye)
 
     def potential(self, q: torch.Tensor) -> torch.Tensor:
         r"""Potential energy :math:`\hat P_\xi(q)`, ``[*B]``."""
-        return self.energy_scale * self._run(self.potential_net, self._features(q, False)[0], None)[0].squeeze(-1)
+        return self.scale() * self._run(self.potential_net, self._features(q, False)[0], None)[0].squeeze(-1)
 
     def lagrangian(self, q: torch.Tensor, qdot: torch.Tensor) -> torch.Tensor:
         r""":math:`\hat L = \tfrac12 \dot q^\top \hat D(q) \dot q - \hat P(q)` (eq. 9), ``[*B]``.
@@ -211,7 +224,7 @@ class DeLaN(LagrangianSystem):
         v = (qdot.unsqueeze(-2) @ R).squeeze(-2)  # (R^T qdot)^T
         potential = self._run(self.potential_net, x, None)[0].squeeze(-1)
         kinetic = 0.5 * (v.square().sum(-1) + self.epsilon * qdot.square().sum(-1))
-        return self.energy_scale * (kinetic - potential)
+        return self.scale() * (kinetic - potential)
 
     def terms(self, q: torch.Tensor, qdot: torch.Tensor):
         r"""Structured path: ``(D, C, G)`` of eq. (4) from the networks' forward-mode Jacobians.
@@ -223,7 +236,7 @@ class DeLaN(LagrangianSystem):
         n = self.n_dof
         x, jx = self._features(q, True)
         R, dR, _ = self._factor(x, jx)
-        scale = self.energy_scale
+        scale = self.scale()
         Rt = R.transpose(-1, -2)
         D = scale * (R @ Rt + self.epsilon * torch.eye(n, dtype=q.dtype, device=q.device))
         dR_Rt = scale * (dR @ Rt)
@@ -284,7 +297,7 @@ class DeLaN(LagrangianSystem):
         grad_q = g_a @ self._select_angular.to(q.dtype).T + g_x[..., 2 * n_a:] @ self._select_linear.to(q.dtype).T
         inertial = (R @ (Rt @ qddot.unsqueeze(-1))).squeeze(-1) + self.epsilon * qddot
         coriolis = (R_dot @ v + R @ (R_dot.transpose(-1, -2) @ qdot_c)).squeeze(-1)
-        return self.energy_scale * (inertial + coriolis - grad_q)
+        return self.scale() * (inertial + coriolis - grad_q)
 
     def _inverse_dynamics_hessian(self, q, qdot, qddot):
         r"""Eq. (11) as one Hessian-vector product of :math:`\hat L`, reverse mode over reverse mode, on the whole batch.

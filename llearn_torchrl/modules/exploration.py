@@ -1,4 +1,11 @@
-r"""Annealed exploration noise of Algorithm 1: :math:`u' = u + \mathcal N(0, I_k^2)`, :math:`I_k = I_0 (1 - k/K)`."""
+r"""Annealed exploration noise of Algorithm 1: :math:`u' = u + \mathcal N(0, I_k^2)`, :math:`I_k = I_0 (1 - k/K)`.
+
+Beyond the paper, the noise can be drawn in acceleration space and mapped through the learned inertia,
+:math:`u' = u + \hat D(q)\,\mathcal N(0, I_k^2)` (``inertia=``), with :math:`I_0` re-derived from the model by
+:func:`inertia_noise_scale`: force noise of one size on every joint of a serial chain accelerates its light distal
+links hundreds of times faster than its base (a 5-link arm's inertia eigenvalues span 1,350x), and DeLaN cannot fit
+the heavy modes from such data.
+"""
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -25,6 +32,8 @@ class AnnealedGaussianNoise(TensorDictModuleBase):
         frames_per_batch: frames per collection iteration.
         action_low, action_high: actuator limits.
         action_key: the entry to perturb.
+        inertia: a model with ``mass_matrix(q)`` (the learned DeLaN): the noise is then
+            :math:`\hat D(q)\,\mathcal N(0, I_k^2)`, ``sigma_init`` an acceleration (``q`` is read from the input).
 
     Examples:
         >>> import torch
@@ -46,6 +55,7 @@ class AnnealedGaussianNoise(TensorDictModuleBase):
         action_low: float | Sequence[float],
         action_high: float | Sequence[float],
         action_key: str = "action",
+        inertia: torch.nn.Module | None = None,
     ) -> None:
         super().__init__()
         if frames_per_batch <= 0:
@@ -65,7 +75,8 @@ class AnnealedGaussianNoise(TensorDictModuleBase):
         self.num_iterations = total_frames // frames_per_batch
         self.frames_per_batch = int(frames_per_batch)
         self.action_key = action_key
-        self.in_keys = [action_key]
+        self.inertia = inertia
+        self.in_keys = [action_key] + (["q"] if inertia is not None else [])
         self.out_keys = [action_key]
 
     @property
@@ -84,7 +95,38 @@ class AnnealedGaussianNoise(TensorDictModuleBase):
         action = tensordict.get(self.action_key)
         sigma = self.sigma.to(action.dtype)
         self.frames += action[..., 0].numel()
-        noisy = action + sigma * torch.randn_like(action)
+        noise = sigma * torch.randn_like(action)
+        if self.inertia is not None:
+            with torch.no_grad():
+                D = self.inertia.mass_matrix(tensordict.get("q").to(action.dtype))
+            noise = (D @ noise.unsqueeze(-1)).squeeze(-1)
+        noisy = action + noise
         low, high = self.action_low.to(action.dtype), self.action_high.to(action.dtype)
         tensordict.set(self.action_key, torch.maximum(torch.minimum(noisy, high), low))
         return tensordict
+
+
+@torch.no_grad()
+def inertia_noise_scale(model, q: torch.Tensor, action_high, fraction: float, *, quantile: float = 0.9) -> float:
+    r"""The acceleration noise :math:`I_0` for :class:`AnnealedGaussianNoise` with ``inertia=model``.
+
+    Force noise :math:`\hat D(q)\,\epsilon`, :math:`\epsilon \sim \mathcal N(0, I_0^2)`, has standard deviation
+    :math:`I_0 \lVert \hat D_j(q) \rVert` on coordinate ``j`` (the row's norm). :math:`I_0` is the largest value for
+    which that stays within ``fraction`` of every actuator limit on the ``quantile`` of the states ``q`` (the
+    workspace): the most loaded coordinate gets the noise it gets with force noise of ``fraction`` of its limit, and
+    the light ones proportionally less.
+
+    Examples:
+        >>> import torch
+        >>> from llearn_torchrl.envs import TwoLinkArm
+        >>> round(inertia_noise_scale(TwoLinkArm(), torch.zeros(1, 2), [30.0, 30.0], 0.15), 3)  # 4.5 N m / |D_1(0)|
+        1.611
+    """
+    if not fraction > 0:
+        raise ValueError(f"inertia_noise_scale: expected fraction > 0, got {fraction}.")
+    if q.dim() != 2 or q.shape[0] == 0 or q.shape[-1] != model.n_dof:
+        raise ValueError(f"inertia_noise_scale: expected states q of shape [N, {model.n_dof}], got {tuple(q.shape)}.")
+    rows = model.mass_matrix(q).to(torch.float64).norm(dim=-1)  # [N, n]
+    load = rows.amax(0) if quantile >= 1 else torch.quantile(rows, quantile, dim=0)
+    limit = torch.as_tensor(action_high, dtype=torch.float64).expand_as(load)
+    return float(fraction * (limit / load.clamp_min(1e-12)).min())

@@ -47,17 +47,19 @@ def make_controller(
 
 def make_model(n_dof: int, *, hidden_sizes: Sequence[int] = (64, 64), activation: str = "tanh",
                angular: bool | Sequence[bool] = True, epsilon: float = 1e-3, diagonal_shift: float = 1.0,
-               diagonal_min: float = 0.1, energy_scale: float = 1.0) -> DeLaN:
+               diagonal_min: float = 0.1, energy_scale: float = 1.0, learn_energy_scale: bool = False) -> DeLaN:
     """A :class:`DeLaN` with the defaults that train reliably on the arm (see ``configs/algo/llearn.yaml``)."""
     return DeLaN(n_dof, hidden_sizes=hidden_sizes, activation=activation, angular=angular, epsilon=epsilon,
-                 diagonal_shift=diagonal_shift, diagonal_min=diagonal_min, energy_scale=energy_scale)
+                 diagonal_shift=diagonal_shift, diagonal_min=diagonal_min, energy_scale=energy_scale,
+                 learn_energy_scale=learn_energy_scale)
 
 
-def make_noise(env: EnvBase, *, sigma_init, total_frames: int, frames_per_batch: int) -> AnnealedGaussianNoise:
+def make_noise(env: EnvBase, *, sigma_init, total_frames: int, frames_per_batch: int,
+               inertia: torch.nn.Module | None = None) -> AnnealedGaussianNoise:
     base = getattr(env, "base_env", env)
     return AnnealedGaussianNoise(
         sigma_init, total_frames=total_frames, frames_per_batch=frames_per_batch,
-        action_low=base.action_low, action_high=base.action_high,
+        action_low=base.action_low, action_high=base.action_high, inertia=inertia,
     )
 
 

@@ -94,6 +94,9 @@ class LLearningTrainer:
         transition_sink: called with every batch of plant transitions, time along the last dimension: the
             identification's, each collection's and each validation reference's (e.g.
             :class:`~llearn_torchrl.data.DatasetRecorder`'s ``add``, to log the run in the dataset format).
+        noise_rule: ``noise_rule(model) -> I_0`` (e.g. :func:`~llearn_torchrl.modules.inertia_noise_scale` with the
+            workspace and the actuator limits), written into ``noise.sigma_init`` after every update round, like the
+            gains.
 
     A run interrupted between iterations continues from :meth:`state_dict`: build the same components with a
     collector for the remaining frames, call :meth:`load_state_dict`, then :meth:`train`.
@@ -140,11 +143,14 @@ class LLearningTrainer:
         identification: Callable[[], TensorDictBase] | None = None,
         calibrate: bool = False,
         transition_sink: Callable[[TensorDictBase], None] | None = None,
+        noise_rule: Callable[[torch.nn.Module], float] | None = None,
     ) -> None:
         if updates_per_iteration < 0:
             raise ValueError(f"updates_per_iteration: expected >= 0, got {updates_per_iteration}.")
         if select_by not in SELECT_BY:
             raise ValueError(f"select_by: expected one of {SELECT_BY}, got {select_by!r}.")
+        if noise_rule is not None and noise is None:
+            raise ValueError("noise_rule needs the exploration module it sizes: pass noise=...")
         if calibrate and identification is None:
             raise ValueError("calibrate=True needs the identification data: pass identification=...")
         self.collector, self.loss_module, self.optimizer = collector, loss_module, optimizer
@@ -153,7 +159,7 @@ class LLearningTrainer:
         self.logger, self.progress, self.on_iteration, self.noise = logger, progress, on_iteration, noise
         self.lr_scheduler, self.select_by, self.store_validation = lr_scheduler, select_by, bool(store_validation)
         self.gain_rule, self.identification, self.calibrate = gain_rule, identification, bool(calibrate)
-        self.transition_sink = transition_sink
+        self.transition_sink, self.noise_rule = transition_sink, noise_rule
         self.timer = Timer()
         self.iteration = 0
         self.collected = 0
@@ -249,6 +255,8 @@ class LLearningTrainer:
             relative.append(out["force_relative_error"])
         if self.gain_rule is not None:
             self._set_gains(self.gain_rule(self.controller.model))
+        if self.noise_rule is not None:
+            self.noise.sigma_init.copy_(torch.as_tensor(self.noise_rule(self.controller.model)))
         if not losses:
             return {}
         return {"loss": float(torch.stack(losses).mean()), "force_rmse": float(torch.stack(rmses)[-10:].mean()),

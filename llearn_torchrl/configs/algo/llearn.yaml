@@ -6,6 +6,7 @@ model:                   # DeLaN, eq. (9)
   epsilon: 0.001         # tau of the paper: D = R R^T + tau I
   diagonal_shift: 1.0    # added to R's raw diagonal before the softplus: D starts at a sensible scale
   diagonal_min: 0.1      # lower bound of R's diagonal: keeps D away from the R -> 0 saddle of R R^T
+  learn_energy_scale: false  # learn a factor on the identified energy unit (DeLaN's docstring)
 loss:                    # DeLaNLoss, eq. (12)
   method: structured     # structured (forward-mode torch.func Jacobians, Christoffel symbols) | hessian (eq. 11
                          # literally: torch.func Hessians of L); the tests prove both give the same value
@@ -30,6 +31,10 @@ gains:                   # protocol=split, controller.Lambda/H null: the gain ru
                          # on the Crazyflie's 1 rad attitudes that softened H 4x and raised the validation RMSE from
                          # 0.0019 to 0.0029, seed 0; 0.5 let half the states exceed it)
 noise_fraction: 0.15     # I_0 = this share of each actuator limit (noise.sigma_init null)
+noise_shape: force       # force: N(0, I_0^2) on the force (Algorithm 1) | inertia: D-hat(q) N(0, I_0^2), I_0 an
+                         # acceleration re-derived from the learned model after every update round so that no joint's
+                         # force noise exceeds noise_fraction of its limit (modules/exploration.py); the
+                         # identification phase excites with force noise either way
 identification_fraction: 0.04  # share of the budget spent on open-loop excitation before iteration 1, which sets
                                # the energy and force scales (env.inertia_scale / force_scale null)
 ablations: [oracle, modelfree, untrained, mlp]  # scored on the test references with L-Learning's final gains
