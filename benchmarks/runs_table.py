@@ -69,7 +69,7 @@ def render(runs: list[dict], title: str) -> str:
     names = list(dict.fromkeys(k for r in runs for k in r["ratio"]))
     mark = {k: "*" if any(r["discriminating"].get(k) for r in runs) else "" for k in names}
     head = " | ".join(f"{k}{mark[k]}" for k in names)
-    fmt = lambda v: f"{v:.3g}" if v is not None and math.isfinite(v) else "inf"  # noqa: E731
+    fmt = lambda v: "-" if v is None else f"{v:.3g}" if math.isfinite(v) else "inf"  # noqa: E731 (-: not in that run)
     lines = [
         f"## {title}", "",
         f"Command: `{command()}` — {stamp()} — {machine()} (the runs' own machine facts are in their eval.json). "

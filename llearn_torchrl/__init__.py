@@ -53,7 +53,13 @@ from llearn_torchrl.models import (
     RigidBodyModel,
     fit_inertial_parameters,
 )
-from llearn_torchrl.modules import AnnealedGaussianNoise, ControllerStep, LyapunovController, lyapunov_gains
+from llearn_torchrl.modules import (
+    AnnealedGaussianNoise,
+    ControllerStep,
+    LyapunovController,
+    inertia_noise_scale,
+    lyapunov_gains,
+)
 from llearn_torchrl.objectives import DeLaNLoss
 from llearn_torchrl.planning import LagrangianWorldModel, MPPIPolicy
 from llearn_torchrl.stability import stability_report
@@ -82,7 +88,8 @@ __all__ = [
     "RandomPointToPoint", "RigidBodyTrackingEnv", "RobotDataset",
     "SineTrajectory", "SmoothStart", "SplineTrajectory", "StepTrajectory", "SuiteResult", "TrackingEnvBase", "TrackingTask",
     "Trajectory", "TrajectoryStack", "TwoLinkArm", "dataset_from_rollout", "estimate_derivatives", "estimate_scales",
-    "evaluate_controllers", "evaluate_suite", "evaluate_tracking", "excite", "load_controller", "load_dataset", "lyapunov_gains",
+    "evaluate_controllers", "evaluate_suite", "evaluate_tracking", "excite", "inertia_noise_scale", "load_controller",
+    "load_dataset", "lyapunov_gains",
     "make_collector", "make_controller", "make_lr_scheduler", "make_model", "make_noise", "make_optimizer",
     "make_replay_buffer", "random_spline", "save_dataset", "split_episodes", "stability_report", "tracking_metrics",
     "tracking_rollout",

@@ -57,9 +57,10 @@ class DeLaN(LagrangianSystem):
             arm, ~1e-5 kg m^2 for the Crazyflie) so the networks' outputs stay of order one.
         learn_energy_scale: beyond the paper, learn a factor on ``energy_scale``: :math:`s = s_0 e^{\gamma}` with
             :math:`\gamma` a parameter (0 at first). An estimated unit can be far off the one the networks need: on
-            a 5-link arm, whose inertia's eigenvalues span 1,350x, the identified geometric mean (0.16) left the
-            networks to produce outputs ~100, and a 3,000-update fit missed 38 % of the torque; with the factor
-            learned it missed 1.6 % (``docs/planar.md``).
+            a 5-link arm, whose inertia's eigenvalues span 1,350x, the estimated geometric mean (0.16) missed 38 % of
+            the torque after 3,000 offline updates, and 1.6 % with the factor learned (section ``chain-fit`` of
+            docs/results.md, ``benchmarks/chain_fit.py``). Online it has not yet changed a run's tracking
+            (section ``planar-chains``).
 
     Examples:
         >>> import torch
