@@ -2,11 +2,12 @@
 
 For each run directory (``hydra.run.dir`` of ``python -m llearn_torchrl.train ...``) it reports the run's own
 overrides (``.hydra/overrides.yaml``, less logging and output settings), the validation RMSE, the selected
-iteration, the wall time and, per test reference, the RMSE and ITAE over the oracle's under the run's final gains
-(``ablations.oracle``), with their geometric mean. The ablation rows (model-free, untrained DeLaN, black-box MLP) are
-summarised by the geometric mean of their RMSE ratios, and a reference is marked discriminating (``*``) where the
-oracle tracks at least 3x better than the model-free law. Nothing is rerun: the figures are the runs'. ``--write``
-puts the table into section ``--section`` of docs/results.md and the runs' eval.json files into its JSON.
+iteration, the energy unit the selected model ends with (``-`` where eval.json predates it), the wall time and,
+per test reference, the RMSE and ITAE over the oracle's under the run's final gains (``ablations.oracle``), with
+their geometric mean. The ablation rows (model-free, untrained DeLaN, black-box MLP) are summarised by the
+geometric mean of their RMSE ratios, and a reference is marked discriminating (``*``) where the oracle tracks at
+least 3x better than the model-free law. Nothing is rerun: the figures are the runs'. ``--write`` puts the table
+into section ``--section`` of docs/results.md and the runs' eval.json files into its JSON.
 
     python -m llearn_torchrl.train +env=planar env.n_links=5 collector.total_frames=20000 hydra.run.dir=runs/a
     python -m llearn_torchrl.train +env=planar env.n_links=5 collector.total_frames=20000 algo.noise_shape=inertia \\
@@ -58,6 +59,7 @@ def summarise(run: Path) -> dict:
         "run": str(run), "overrides": overrides(run), "env": result["env"], "seed": result["seed"],
         "samples": result["samples"], "validation_rmse": result["validation"]["rmse"],
         "selected_iteration": result.get("selected_iteration"), "wall_s": result.get("wall_s"),
+        "energy_unit": result.get("energy_unit"),
         "ratio": ratio, "itae_ratio": itae, "geometric_mean": geometric_mean(list(ratio.values())),
         "ablations": rows,
         "discriminating": {k: bool(modelfree) and modelfree[k]["rmse"] >= 3 * oracle[k]["rmse"] for k in names},
@@ -78,16 +80,16 @@ def render(runs: list[dict], title: str) -> str:
         "ablation columns are the geometric means of the same ratio for the same law and gains with no model, an "
         "untrained DeLaN and the black-box MLP. `*`: the reference discriminates in at least one run (the oracle at "
         "least 3x better than the model-free law). Plant steps: the runs' `samples`, validation included.", "",
-        f"| overrides | seed | plant steps | validation RMSE | selected | wall (s) | RMSE / oracle: {head} | geo | "
+        f"| overrides | seed | plant steps | validation RMSE | selected | energy unit | wall (s) | RMSE / oracle: {head} | geo | "
         f"ITAE / oracle: {head} | model-free | untrained | MLP |",
-        "|---|---|---|---|---|---|" + "---|" * len(names) + "---|" + "---|" * len(names) + "---|---|---|",
+        "|---|---|---|---|---|---|---|" + "---|" * len(names) + "---|" + "---|" * len(names) + "---|---|---|",
     ]
     for r in runs:
         cells = [fmt(r["ratio"].get(k)) for k in names] + [fmt(r["geometric_mean"])]
         cells += [fmt(r["itae_ratio"].get(k)) for k in names]
         cells += [fmt(r["ablations"].get(row)) if row in r["ablations"] else "-" for row in ABLATION_ROWS]
         lines.append(f"| `{r['overrides']}` | {r['seed']} | {r['samples']} | {r['validation_rmse']:.3g} | "
-                     f"{r['selected_iteration']} | {fmt(r['wall_s'])} | " + " | ".join(cells) + " |")
+                     f"{r['selected_iteration']} | {fmt(r['energy_unit'])} | {fmt(r['wall_s'])} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -214,6 +214,7 @@ def _eval(path: Path, ratio: float, modelfree: float, overrides: list[str]) -> P
     ref = lambda rmse: {"rmse": rmse, "itae": 10 * rmse, "diverged": False}  # noqa: E731
     (path / "eval.json").write_text(json.dumps({
         "env": "planar", "seed": 0, "samples": 100, "validation": {"rmse": 0.5}, "selected_iteration": 2, "wall_s": 9.0,
+        "energy_unit": 0.3,
         "test": {"a": ref(0.01 * ratio), "b": ref(0.02 * ratio)},
         "ablations": {"oracle": {"a": ref(0.01), "b": ref(0.02)},
                       "modelfree": {"a": ref(0.01 * modelfree), "b": ref(0.02)}}}))
@@ -227,8 +228,9 @@ def test_runs_table_reads_the_ratios_marks_and_overrides_off_eval_json(tmp_path,
     out = capsys.readouterr().out
     assert "RMSE / oracle: a* | b |" in out  # a discriminates (model-free 4x the oracle in one run), b never does
     # ratios a, b, geo; ITAE a, b; then the model-free geometric mean (sqrt(4 * 1)), no untrained or MLP row
-    assert "| `+env=planar seed=0 algo.noise_shape=inertia` | 0 | 100 | 0.5 | 2 | 9 | 2 | 2 | 2 | 2 | 2 | 2 | - | - |" in out
-    assert "| `+env=planar` | 0 | 100 | 0.5 | 2 | 9 | 8 | 8 | 8 | 8 | 8 | 1 | - | - |" in out
+    first_row = "| `+env=planar seed=0 algo.noise_shape=inertia` | 0 | 100 | 0.5 | 2 | 0.3 | 9 | 2 | 2 | 2 | 2 | 2 | 2 | - | - |"
+    assert first_row in out
+    assert "| `+env=planar` | 0 | 100 | 0.5 | 2 | 0.3 | 9 | 8 | 8 | 8 | 8 | 8 | 1 | - | - |" in out
     (tmp_path / "z").mkdir()
     try:
         _script(monkeypatch, "runs_table", str(tmp_path / "z"))

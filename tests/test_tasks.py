@@ -72,6 +72,9 @@ def test_planar_three_links_from_the_command(tmp_path):
     assert result["ablations"]["oracle"]["fast_sine"]["rmse"] < 0.01
     trainer = torch.load(tmp_path / "state.pt", weights_only=False)["trainer"]
     assert "log_energy_gain" in trainer["model"]
+    selected = torch.load(tmp_path / "checkpoint.pt", weights_only=False)["model_state"]["log_energy_gain"]
+    assert result["energy_unit"] == pytest.approx(result["scales"]["inertia_scale"] * float(selected.exp()), rel=1e-5)
+    assert result["noise_sigma_init"] == pytest.approx(trainer["noise"]["sigma_init"].tolist())
     # the noise is one acceleration for every joint, re-derived from the model (not 15 % of the 46 N m limits)
     sigma = trainer["noise"]["sigma_init"]
     assert torch.isfinite(sigma).all() and (sigma > 0).all() and (sigma == sigma[0]).all()
