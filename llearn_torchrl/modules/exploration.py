@@ -44,6 +44,18 @@ class AnnealedGaussianNoise(TensorDictModuleBase):
         ...     _ = noise(TensorDict(action=torch.zeros(10, 2), batch_size=[10]))
         >>> noise.iteration, round(float(noise.sigma.max()), 3)  # after one batch: k=2 of K=4, I_2 = I_0 (1 - 2/4)
         (2, 1.0)
+
+        Inertia-shaped, with ``I_0`` from the model (here a plant's true model stands in for the learned DeLaN):
+
+        >>> from llearn_torchrl.envs import TwoLinkArm
+        >>> arm, q = TwoLinkArm(), torch.zeros(1, 2)
+        >>> shaped = AnnealedGaussianNoise(inertia_noise_scale(arm, q, [30.0, 30.0], 0.15), total_frames=40,
+        ...                                frames_per_batch=10, action_low=-30, action_high=30, inertia=arm)
+        >>> _ = torch.manual_seed(0)
+        >>> with set_exploration_type(ExplorationType.RANDOM):
+        ...     u = shaped(TensorDict(action=torch.zeros(10_000, 2), q=torch.zeros(10_000, 2), batch_size=[10_000]))
+        >>> [round(float(s), 1) for s in u["action"].std(0)]  # 0.75 I_0 |D_j(0)|: 4.5 N m on the heavy joint at k=1
+        [3.4, 1.1]
     """
 
     def __init__(
