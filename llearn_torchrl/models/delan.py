@@ -59,8 +59,8 @@ class DeLaN(LagrangianSystem):
             :math:`\gamma` a parameter (0 at first). An estimated unit can be far off the one the networks need: on
             a 5-link arm, whose inertia's eigenvalues span 1,350x, the estimated geometric mean (0.16) missed 38 % of
             the torque after 3,000 offline updates, and 1.6 % with the factor learned (section ``chain-fit`` of
-            docs/results.md, ``benchmarks/chain_fit.py``). Online it has not yet changed a run's tracking
-            (section ``planar-chains``).
+            docs/results.md, ``benchmarks/chain_fit.py``). Online, with inertia-shaped noise, it trained a 5-link
+            arm only at 3x issue 8's budget (section ``planar-chains``).
 
     Examples:
         >>> import torch
