@@ -60,7 +60,7 @@ class DeLaN(LagrangianSystem):
             a 5-link arm, whose inertia's eigenvalues span 1,350x, the estimated geometric mean (0.16) missed 38 % of
             the torque after 3,000 offline updates, and 1.6 % with the factor learned (section ``chain-fit`` of
             docs/results.md, ``benchmarks/chain_fit.py``). Online, with inertia-shaped noise, it trained a 5-link
-            arm only at 3x issue 8's budget (section ``planar-chains``).
+            arm on one seed of three, at 3x issue 8's budget (section ``planar-chains``).
 
     Examples:
         >>> import torch
