@@ -87,7 +87,9 @@ class AnnealedGaussianNoise(TensorDictModuleBase):
         self.num_iterations = total_frames // frames_per_batch
         self.frames_per_batch = int(frames_per_batch)
         self.action_key = action_key
-        self.inertia = inertia
+        # held by reference, not as a submodule: it is the controller's model, so the noise's state (the schedule)
+        # must not save, load or move a second copy of its weights
+        self._inertia = (inertia,)
         self.in_keys = [action_key] + (["q"] if inertia is not None else [])
         self.out_keys = [action_key]
 
@@ -108,9 +110,10 @@ class AnnealedGaussianNoise(TensorDictModuleBase):
         sigma = self.sigma.to(action.dtype)
         self.frames += action[..., 0].numel()
         noise = sigma * torch.randn_like(action)
-        if self.inertia is not None:
+        inertia = self._inertia[0]
+        if inertia is not None:
             with torch.no_grad():
-                D = self.inertia.mass_matrix(tensordict.get("q").to(action.dtype))
+                D = inertia.mass_matrix(tensordict.get("q").to(action.dtype))
             noise = (D @ noise.unsqueeze(-1)).squeeze(-1)
         noisy = action + noise
         low, high = self.action_low.to(action.dtype), self.action_high.to(action.dtype)
