@@ -238,3 +238,19 @@ def test_runs_table_reads_the_ratios_marks_and_overrides_off_eval_json(tmp_path,
         assert "no eval.json" in str(err)
     else:
         raise AssertionError("a directory without eval.json must be refused")
+
+
+def test_data_diagnosis_reads_a_runs_log_against_the_true_model(tmp_path, monkeypatch, capsys):
+    from _cli import run_in_process
+
+    run_in_process(tmp_path / "run", "+env=arm2dof", "collector.total_frames=480", "collector.iterations=1",
+                   "algo.updates_per_iteration=5", "env.test_trajectories=[quintic]", "algo.ablations=[oracle]",
+                   "save_dataset=true", "logger=none", "plot=false", "progress=false", "threads=1")
+    _script(monkeypatch, "data_diagnosis", str(tmp_path / "run"))
+    module = importlib.import_module("data_diagnosis")
+    row = module.diagnose(tmp_path / "run")
+    assert "| run | `` |" in capsys.readouterr().out  # no .hydra folder: no overrides to show
+    assert all(-1 <= a <= 1 for a in row["force_autocorr"]) and row["steps"] > 400
+    # the log is the plant's own: its finite-difference targets sit within a few per cent of the true torque
+    assert all(e < 0.05 * f for e, f in zip(row["target_error_rms"], row["force_rms"])), row
+    assert row["potential"]["quintic"]["g_true_rms"] > 1.0 and set(row["ratio_to_oracle"]) == {"quintic"}

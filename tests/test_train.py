@@ -180,6 +180,31 @@ def test_two_collection_processes_collect_the_exact_budget():
     assert torch.get_num_threads() == threads  # TorchRL's shutdown adds the workers' count: the trainer undoes it
 
 
+def test_collection_processes_act_with_the_unit_and_gains_set_after_they_started():
+    """The identification sets DeLaN's energy unit after the collector's workers exist, and the gain rule changes the
+    gains every round: the workers' actions must be the ones this process's controller computes from the same inputs
+    (the unit was once a plain attribute, which no weight sync carries: the workers kept 1.0)."""
+    from llearn_torchrl import make_collector, make_controller, make_model, make_noise
+
+    model = make_model(2)
+    controller = make_controller(model, Arm2DOFEnv("quintic"), Lambda=20.0, H=5.0, A=0.01)
+    noise = make_noise(Arm2DOFEnv("quintic"), sigma_init=0.0, total_frames=192, frames_per_batch=96)
+    collector = make_collector(partial(_wrapped_arm, controller), controller, noise, frames_per_batch=96,
+                               total_frames=192, num_workers=2)
+    try:
+        batches = iter(collector)
+        next(batches)
+        model.energy_scale = 1e-3
+        controller.set_gains(H=2.0)
+        collector.update_policy_weights_()
+        batch = next(batches)
+    finally:
+        collector.shutdown()
+    inputs = batch.select(*controller.in_keys, strict=False).clone()
+    expected = controller(inputs)["action"]
+    assert torch.allclose(batch["action"], expected, rtol=1e-4, atol=1e-6), (batch["action"] - expected).abs().max()
+
+
 def _wrapped_arm(controller):
     return controller.wrap_env(Arm2DOFEnv("quintic", batch_size=4))
 

@@ -97,7 +97,10 @@ class DeLaN(LagrangianSystem):
         if energy_scale <= 0:
             raise ValueError(f"DeLaN: energy_scale must be > 0, got {energy_scale}.")
         self.diagonal_shift, self.diagonal_min = float(diagonal_shift), float(diagonal_min)
-        self.energy_scale = float(energy_scale)
+        # a buffer, not a Python float: a collector's worker processes receive the model's tensors when the weights
+        # are synced, never its attributes, so a unit set after they started (the identification's) reaches them only
+        # this way. Not persistent: checkpoints keep it in the model's kwargs, as before
+        self.register_buffer("_energy_scale", torch.tensor(float(energy_scale), dtype=torch.float64), persistent=False)
         self.learn_energy_scale = bool(learn_energy_scale)
         if self.learn_energy_scale:
             self.log_energy_gain = nn.Parameter(torch.zeros(()))
@@ -199,9 +202,24 @@ class DeLaN(LagrangianSystem):
         return R, (jpacked @ self._scatter).unflatten(-1, (n, n)), sig
 
     # --------------------------------------------------------- public terms
-    def scale(self) -> torch.Tensor | float:
-        """The energy unit in use: ``energy_scale``, times the learned factor with ``learn_energy_scale``."""
-        return self.energy_scale * self.log_energy_gain.exp() if self.learn_energy_scale else self.energy_scale
+    @property
+    def energy_scale(self) -> float:
+        """The energy unit :math:`s_0` (kg m^2 for an arm); assigning it (the identification does) updates it in place."""
+        return float(self._energy_scale)
+
+    @energy_scale.setter
+    def energy_scale(self, value: float) -> None:
+        if not float(value) > 0:
+            raise ValueError(f"DeLaN: energy_scale must be > 0, got {value}.")
+        self._energy_scale.fill_(float(value))
+
+    def scale(self) -> torch.Tensor:
+        """The energy unit in use: ``energy_scale``, times the learned factor with ``learn_energy_scale`` (a 0-dim
+        tensor; float64 without the factor, which multiplies float32 tensors exactly as the Python float did)."""
+        if self.learn_energy_scale:
+            gain = self.log_energy_gain.exp()
+            return self._energy_scale.to(gain.dtype) * gain
+        return self._energy_scale
 
     def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
         r""":math:`\hat D(q) = \hat R \hat R^\top + \epsilon I` (eq. 13), ``[*B, n, n]``."""

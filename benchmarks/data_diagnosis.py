@@ -1,0 +1,140 @@
+"""A run's collected data against the true model, and what the fitted DeLaN learned from them.
+
+It found issue 7's Crazyflie gap: the collection workers drove the plant with an energy unit of 1.0 (a DeLaN
+attribute no weight sync carried), so their controller saturated and chattered, and those data taught the model a
+spurious potential. The figures below tell such data from a healthy closed loop's.
+
+For each finished L-Learning run directory (``python -m llearn_torchrl.train ... save_dataset=true``: its
+``dataset.npz``, ``checkpoint.pt`` and ``eval.json``), from every recorded plant step:
+
+* the applied force's RMS and its lag-1 autocorrelation within episodes (near -1: the closed loop chatters at the
+  control rate), and the median change of ``qdot`` over one control step;
+* the error of the loss's finite-difference target (the step's midpoint state and mean acceleration, as
+  :class:`~llearn_torchrl.objectives.DeLaNLoss` forms it) against the true model's torque, over all steps and over
+  the steps whose ``qdot`` changes by less than ``--calm`` (rad/s);
+* along each test reference (its desired states), the RMS of the selected DeLaN's potential force ``G-hat`` against
+  the true ``G``; and the run's test RMSE over the same-gains oracle's.
+
+The true model appears here as a diagnosis only (what the data and the fit carry), never as a method's input.
+``--write`` puts the table into section ``data-diagnosis`` of docs/results.md.
+
+    python benchmarks/data_diagnosis.py RUN_DIR [RUN_DIR ...] [--write]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from _report import command, machine, stamp, write_section
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from llearn_torchrl.models import DeLaN
+
+
+def _fmt(values) -> str:
+    return ", ".join(f"{v:.2g}" for v in values)
+
+
+@torch.no_grad()
+def diagnose(run: Path, calm: float = 2.0) -> dict:
+    """The figures above for one run directory."""
+    ckpt = torch.load(run / "checkpoint.pt", weights_only=False)
+    ev = json.loads((run / "eval.json").read_text())
+    cfg = OmegaConf.create(ckpt["config"])
+    task = instantiate(cfg.env.task)
+    true = task.true_model()
+    data = np.load(run / "dataset.npz", allow_pickle=True)
+    dt = 1.0 / float(round(1.0 / np.median(np.diff(data["t"])[np.diff(data["episode"]) == 0])))
+    same = data["episode"][1:] == data["episode"][:-1]
+    t64 = lambda x: torch.as_tensor(x, dtype=torch.float64)  # noqa: E731
+    q0, q1 = t64(data["q"][:-1][same]), t64(data["q"][1:][same])
+    v0, v1 = t64(data["qdot"][:-1][same]), t64(data["qdot"][1:][same])
+    tau_all = t64(data["tau"])
+    u = tau_all[:-1][same]
+    a, b = u, tau_all[1:][same]
+    autocorr = ((a - a.mean(0)) * (b - b.mean(0))).mean(0) / a.var(0).clamp_min(1e-300)
+    qm, vm, acc = 0.5 * (q0 + q1), 0.5 * (v0 + v1), (v1 - v0) / dt
+    D, C, G = (x.double() for x in true.terms(qm.float(), vm.float()))
+    target_err = u - ((D @ acc.unsqueeze(-1) + C @ vm.unsqueeze(-1)).squeeze(-1) + G)
+    jump = (v1 - v0).norm(dim=-1)
+    quiet = jump < calm
+    model = DeLaN(n_dof=ckpt["n_dof"], **ckpt["model_kwargs"])
+    model.load_state_dict(ckpt["model_state"])
+    potential = {}
+    for name in ev["test_trajectories"]:
+        ref = task.reference(name)
+        t = torch.arange(0.0, ref.duration, dt, dtype=torch.float64).unsqueeze(-1)
+        qd = ref(t)[0].float()
+        _, _, g_hat = model.terms(qd, torch.zeros_like(qd))
+        _, _, g_true = true.terms(qd, torch.zeros_like(qd))
+        potential[name] = {"g_hat_rms": g_hat.double().pow(2).mean().sqrt().item(),
+                           "g_true_rms": g_true.double().pow(2).mean().sqrt().item()}
+    oracle = ev.get("ablations", {}).get("oracle", {})
+    ratios = {k: ev["test"][k]["rmse"] / oracle[k]["rmse"] for k in ev["test"] if k in oracle}
+    overrides = run / ".hydra" / "overrides.yaml"
+    return {
+        "run": run.name, "env": ev["env"], "seed": ev["seed"],
+        "overrides": OmegaConf.to_container(OmegaConf.load(overrides)) if overrides.exists() else [],
+        "noise_sigma_final": ev.get("noise_sigma_init"), "steps": int(same.sum()),
+        "force_rms": u.pow(2).mean(0).sqrt().tolist(), "force_limit": ckpt["controller_kwargs"]["action_high"],
+        "force_autocorr": autocorr.tolist(), "median_qdot_change": float(jump.median()),
+        "target_error_rms": target_err.pow(2).mean(0).sqrt().tolist(),
+        "calm_share": float(quiet.double().mean()), "calm": calm,
+        "target_error_rms_calm": target_err[quiet].pow(2).mean(0).sqrt().tolist() if quiet.any() else None,
+        "potential": potential, "ratio_to_oracle": ratios,
+    }
+
+
+def render(rows: list[dict]) -> str:
+    calm = rows[0]["calm"]
+    lines = [
+        "## What the collected data carry (issue 7's Crazyflie gap)",
+        "",
+        f"Command: `{command()}` — {stamp()} — {machine()}.",
+        "Per run: its overrides, the applied force's RMS (and the limit) and lag-1 autocorrelation over the recorded "
+        "plant steps, the median change of qdot over a step, the error of the loss's finite-difference target "
+        f"against the true model's torque (all steps, and steps changing qdot by < {calm:g} rad/s), and along the "
+        "test references the selected DeLaN's potential force G-hat (RMS, all coordinates) against the true G; "
+        "then the run's test RMSE over the same-gains oracle's. The true model is the diagnosis's yardstick only.",
+        "",
+        "| run | overrides | force RMS (limit) | lag-1 autocorr. | median qdot change | target error: all (calm share) "
+        "| target error: calm steps |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        over = " ".join(o for o in r["overrides"] if not o.startswith(("logger", "progress", "plot", "threads",
+                                                                        "hydra", "save_dataset")))
+        calm_err = _fmt(r["target_error_rms_calm"]) if r["target_error_rms_calm"] else "-"
+        lines.append(f"| {r['run']} | `{over}` | {_fmt(r['force_rms'])} ({_fmt(r['force_limit'])}) | "
+                     f"{_fmt(r['force_autocorr'])} | {r['median_qdot_change']:.3g} | "
+                     f"{_fmt(r['target_error_rms'])} ({r['calm_share']:.0%}) | {calm_err} |")
+    names = list(dict.fromkeys(k for r in rows for k in r["potential"]))  # the union, in order: envs may differ
+    lines += ["", "G-hat RMS along each test reference (true G RMS in brackets), and the test RMSE / oracle (each "
+              "run's own env's references: a name two envs share, such as sine, is a different reference in each):", "",
+              "| run | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for r in rows:
+        cells = [f"{r['potential'][k]['g_hat_rms']:.2g} [{r['potential'][k]['g_true_rms']:.2g}]; "
+                 f"{r['ratio_to_oracle'].get(k, float('nan')):.3g}x" if k in r["potential"] else "-" for k in names]
+        lines.append(f"| {r['run']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path)
+    parser.add_argument("--calm", type=float, default=2.0, help="qdot change (rad/s) below which a step is calm")
+    parser.add_argument("--write", action="store_true")
+    args = parser.parse_args()
+    rows = [diagnose(run, args.calm) for run in args.runs]
+    markdown = render(rows)
+    print(markdown)
+    if args.write:
+        write_section("data-diagnosis", markdown, {"rows": rows})
+
+
+if __name__ == "__main__":
+    main()
