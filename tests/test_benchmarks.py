@@ -256,15 +256,16 @@ def test_data_diagnosis_reads_a_runs_log_against_the_true_model(tmp_path, monkey
     assert row["potential"]["quintic"]["g_true_rms"] > 1.0 and set(row["ratio_to_oracle"]) == {"quintic"}
 
 
-def test_select_noise_shape_applies_its_rule_to_validation_figures_only(tmp_path, monkeypatch, capsys):
+def test_select_setting_applies_its_rule_to_validation_figures_only(tmp_path, monkeypatch, capsys):
     for env in ("arm2dof", "crazyflie"):
         for shape, rmse in (("force", 2.0), ("inertia", 1.0 if env == "arm2dof" else 3.0)):
             run = tmp_path / f"{env}-{shape}-s7"
             run.mkdir()
             # a test figure that would favour the other shape: the rule must not read it
             (run / "eval.json").write_text(json.dumps({"validation": {"rmse": rmse}, "rmse": 1.0 / rmse}))
-    _script(monkeypatch, "select_noise_shape", "--from", str(tmp_path), "--seeds", "7")
+    _script(monkeypatch, "select_setting", "--override", "algo.noise_shape", "--values", "force", "inertia",
+            "--from", str(tmp_path), "--seeds", "7")
     out = capsys.readouterr().out
     # ratios 0.5 and 1.5: geometric mean sqrt(0.75) = 0.866 < 1
     assert "| arm2dof | 7 | 2 | 1 | 0.500 |" in out and "Geometric mean of the ratios: 0.8660" in out
-    assert "the default noise shape is **inertia**" in out
+    assert "the default `algo.noise_shape` is **inertia**" in out

@@ -1,0 +1,75 @@
+"""A default-recipe setting chosen on validation alone: a baseline value against a candidate, on unused seeds.
+
+The rule is fixed before the runs: on seeds the tables never use (3, 4, 5), run ``algo=llearn`` on the 2-DOF arm and
+the Crazyflie with ``KEY=BASELINE`` and ``KEY=CANDIDATE`` (``algo.ablations=[]``, ``--fixed`` overrides, the rest
+default); the candidate becomes the default when the geometric mean, over the six (env, seed) pairs, of validation
+RMSE(candidate) / validation RMSE(baseline) is below 1. No test figure enters the choice, and none is reported here.
+
+    python benchmarks/select_setting.py --override algo.noise_shape --values force inertia --section noise-shape-selection
+    python benchmarks/select_setting.py --override algo.optim.lr --values 0.003 0.01 --labels force lr0.01 \\
+        --fixed algo.noise_shape=force --section lr-selection --from DIR   # runs already made: DIR/{env}-{label}-s{seed}/
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import tempfile
+from pathlib import Path
+
+from _report import command, machine, run_training, stamp, write_section
+
+ENVS = ("arm2dof", "crazyflie")
+
+
+def validation_rmse(run: Path | None, env: str, seed: int, overrides: list[str]) -> float:
+    """The run's validation RMSE: read from ``run/eval.json`` when it exists, else a new run in this process."""
+    if run is not None and (run / "eval.json").exists():
+        return float(json.loads((run / "eval.json").read_text())["validation"]["rmse"])
+    out = Path(tempfile.mkdtemp(prefix=f"select-{env}-{seed}-"))
+    result = run_training([f"+env={env}", "algo=llearn", f"seed={seed}", *overrides, "algo.ablations=[]",
+                           "logger=none", "progress=false", "plot=false"], out)
+    return float(result["validation"]["rmse"])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--override", required=True, help="the config key, e.g. algo.noise_shape")
+    parser.add_argument("--values", nargs=2, required=True, metavar=("BASELINE", "CANDIDATE"))
+    parser.add_argument("--labels", nargs=2, default=None, help="the run folders' names for the two values")
+    parser.add_argument("--fixed", nargs="*", default=[], help="overrides both runs share")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[3, 4, 5])
+    parser.add_argument("--from", dest="source", type=Path, default=None, help="folder of finished runs")
+    parser.add_argument("--section", default="setting-selection")
+    parser.add_argument("--write", action="store_true")
+    args = parser.parse_args()
+    labels = args.labels or args.values
+    rows, ratios = [], []
+    for env in ENVS:
+        for seed in args.seeds:
+            value = [validation_rmse(None if args.source is None else args.source / f"{env}-{label}-s{seed}", env, seed,
+                                     [*args.fixed, f"{args.override}={v}"]) for v, label in zip(args.values, labels)]
+            ratio = value[1] / value[0]
+            ratios.append(ratio)
+            rows.append(f"| {env} | {seed} | {value[0]:.4g} | {value[1]:.4g} | {ratio:.3f} |")
+    mean = math.exp(sum(math.log(r) for r in ratios) / len(ratios))
+    base, cand = args.values
+    choice = cand if mean < 1 else base
+    fixed = f" with `{' '.join(args.fixed)}`" if args.fixed else ""
+    lines = [f"## `{args.override}` chosen on validation: {base} or {cand} (issues 7 and 8)", "",
+             f"Command: `{command()}` — {stamp()} — {machine()}.",
+             f"The rule, fixed before the runs: on seeds no table uses, `algo=llearn`{fixed} with each value "
+             f"(`algo.ablations=[]`, the rest default); {cand} becomes the default if the geometric mean of the "
+             f"validation RMSE ratios {cand} / {base} is below 1. No test figure enters the choice.", "",
+             f"| env | seed | validation RMSE, {base} | validation RMSE, {cand} | {cand} / {base} |",
+             "|---|---|---|---|---|", *rows, "",
+             f"Geometric mean of the ratios: {mean:.4f}, so the default `{args.override}` is **{choice}**."]
+    markdown = "\n".join(lines)
+    print(markdown)
+    if args.write:
+        write_section(args.section, markdown, {"override": args.override, "values": args.values, "seeds": args.seeds,
+                                                "ratios": ratios, "geometric_mean": mean, "choice": choice})
+
+
+if __name__ == "__main__":
+    main()
