@@ -36,6 +36,19 @@ def test_learned_energy_factor_scales_every_term_and_trains():
     assert "log_energy_gain" not in dict(fixed.named_parameters())
 
 
+def test_energy_unit_is_a_tensor_the_weights_carry_and_assigning_it_rescales_every_term():
+    """A collector's workers get the model's tensors, not its attributes: the unit must be one of them."""
+    torch.manual_seed(0)
+    model = DeLaN(2, hidden_sizes=(8,), energy_scale=0.5).double()
+    q, qdot, qddot = _states(2)
+    before = model.inverse_dynamics(q, qdot, qddot)
+    model.energy_scale = 1.5
+    torch.testing.assert_close(model.inverse_dynamics(q, qdot, qddot), 3 * before)
+    assert "_energy_scale" in dict(model.named_buffers()) and "_energy_scale" not in model.state_dict()
+    with pytest.raises(ValueError, match="energy_scale must be > 0"):
+        model.energy_scale = 0.0
+
+
 def _states(n, batch=32):
     return (torch.randn(batch, n, dtype=torch.float64) for _ in range(3))
 
