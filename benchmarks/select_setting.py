@@ -8,6 +8,8 @@ RMSE(candidate) / validation RMSE(baseline) is below 1. No test figure enters th
     python benchmarks/select_setting.py --override algo.noise_shape --values force inertia --section noise-shape-selection
     python benchmarks/select_setting.py --override algo.optim.lr --values 0.003 0.01 --labels force lr0.01 \\
         --fixed algo.noise_shape=force --section lr-selection --from DIR   # runs already made: DIR/{env}-{label}-s{seed}/
+    python benchmarks/select_setting.py --override algo.updates_per_iteration --values 1000 4000 \
+        --candidate-extra algo.optim.lr=0.01 --section fit-budget-selection   # a candidate of two settings
 """
 from __future__ import annotations
 
@@ -38,6 +40,7 @@ def main() -> None:
     parser.add_argument("--values", nargs=2, required=True, metavar=("BASELINE", "CANDIDATE"))
     parser.add_argument("--labels", nargs=2, default=None, help="the run folders' names for the two values")
     parser.add_argument("--fixed", nargs="*", default=[], help="overrides both runs share")
+    parser.add_argument("--candidate-extra", nargs="*", default=[], help="further overrides of the candidate's runs only")
     parser.add_argument("--seeds", type=int, nargs="+", default=[3, 4, 5])
     parser.add_argument("--from", dest="source", type=Path, default=None, help="folder of finished runs")
     parser.add_argument("--section", default="setting-selection")
@@ -47,8 +50,10 @@ def main() -> None:
     rows, ratios = [], []
     for env in ENVS:
         for seed in args.seeds:
+            extras = ([], args.candidate_extra)
             value = [validation_rmse(None if args.source is None else args.source / f"{env}-{label}-s{seed}", env, seed,
-                                     [*args.fixed, f"{args.override}={v}"]) for v, label in zip(args.values, labels)]
+                                     [*args.fixed, f"{args.override}={v}", *extra])
+                     for v, label, extra in zip(args.values, labels, extras)]
             ratio = value[1] / value[0]
             ratios.append(ratio)
             rows.append(f"| {env} | {seed} | {value[0]:.4g} | {value[1]:.4g} | {ratio:.3f} |")
@@ -56,10 +61,11 @@ def main() -> None:
     base, cand = args.values
     choice = cand if mean < 1 else base
     fixed = f" with `{' '.join(args.fixed)}`" if args.fixed else ""
+    extra = f" (the candidate also with `{' '.join(args.candidate_extra)}`)" if args.candidate_extra else ""
     lines = [f"## `{args.override}` chosen on validation: {base} or {cand} (issues 7 and 8)", "",
              f"Command: `{command()}` — {stamp()} — {machine()}.",
-             f"The rule, fixed before the runs: on seeds no table uses, `algo=llearn`{fixed} with each value "
-             f"(`algo.ablations=[]`, the rest default); {cand} becomes the default if the geometric mean of the "
+             f"The rule, fixed before the runs: on seeds no table uses, `algo=llearn`{fixed} with each value"
+             f"{extra} (`algo.ablations=[]`, the rest default); {cand} becomes the default if the geometric mean of the "
              f"validation RMSE ratios {cand} / {base} is below 1. No test figure enters the choice.", "",
              f"| env | seed | validation RMSE, {base} | validation RMSE, {cand} | {cand} / {base} |",
              "|---|---|---|---|---|", *rows, "",
@@ -68,6 +74,7 @@ def main() -> None:
     print(markdown)
     if args.write:
         write_section(args.section, markdown, {"override": args.override, "values": args.values, "seeds": args.seeds,
+                                                "fixed": args.fixed, "candidate_extra": args.candidate_extra,
                                                 "ratios": ratios, "geometric_mean": mean, "choice": choice})
 
 
