@@ -26,13 +26,15 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
 import torch
 from _report import command, machine, stamp, write_section
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
+from tensordict import TensorDict
 
+from llearn_torchrl.data import load_dataset
 from llearn_torchrl.models import DeLaN
+from llearn_torchrl.objectives import DeLaNLoss
 
 
 def _fmt(values) -> str:
@@ -47,23 +49,23 @@ def diagnose(run: Path, calm: float = 2.0) -> dict:
     cfg = OmegaConf.create(ckpt["config"])
     task = instantiate(cfg.env.task)
     true = task.true_model()
-    data = np.load(run / "dataset.npz", allow_pickle=True)
-    dt = 1.0 / float(round(1.0 / np.median(np.diff(data["t"])[np.diff(data["episode"]) == 0])))
-    same = data["episode"][1:] == data["episode"][:-1]
+    data = load_dataset(run / "dataset.npz")
+    same = data.episode[1:] == data.episode[:-1]
+    dt = float(data.metadata["control_dt"])
     t64 = lambda x: torch.as_tensor(x, dtype=torch.float64)  # noqa: E731
-    q0, q1 = t64(data["q"][:-1][same]), t64(data["q"][1:][same])
-    v0, v1 = t64(data["qdot"][:-1][same]), t64(data["qdot"][1:][same])
-    tau_all = t64(data["tau"])
-    u = tau_all[:-1][same]
-    a, b = u, tau_all[1:][same]
-    autocorr = ((a - a.mean(0)) * (b - b.mean(0))).mean(0) / a.var(0).clamp_min(1e-300)
-    qm, vm, acc = 0.5 * (q0 + q1), 0.5 * (v0 + v1), (v1 - v0) / dt
-    D, C, G = (x.double() for x in true.terms(qm.float(), vm.float()))
-    target_err = u - ((D @ acc.unsqueeze(-1) + C @ vm.unsqueeze(-1)).squeeze(-1) + G)
-    jump = (v1 - v0).norm(dim=-1)
-    quiet = jump < calm
+    tau = t64(data.tau)
+    u, u_next = tau[:-1][same], tau[1:][same]
+    autocorr = ((u - u.mean(0)) * (u_next - u_next.mean(0))).mean(0) / u.var(0).clamp_min(1e-300)
     model = DeLaN(n_dof=ckpt["n_dof"], **ckpt["model_kwargs"])
     model.load_state_dict(ckpt["model_state"])
+    # the loss's own target: the step's midpoint state and mean acceleration
+    step = TensorDict({"q": t64(data.q[:-1][same]), "qdot": t64(data.qdot[:-1][same]), "action": u,
+                       "next": {"q": t64(data.q[1:][same]), "qdot": t64(data.qdot[1:][same])}}, batch_size=[len(u)])
+    qm, vm, acc, _ = DeLaNLoss(model, control_dt=dt).samples(step)
+    D, C, G = (x.double() for x in true.terms(qm.float(), vm.float()))
+    target_err = u - ((D @ acc.unsqueeze(-1) + C @ vm.unsqueeze(-1)).squeeze(-1) + G)
+    jump = (step["next", "qdot"] - step["qdot"]).norm(dim=-1)
+    quiet = jump < calm
     potential = {}
     for name in ev["test_trajectories"]:
         ref = task.reference(name)

@@ -94,13 +94,12 @@ class DeLaN(LagrangianSystem):
             raise ValueError(f"DeLaN: epsilon must be > 0 to keep the mass matrix positive definite, got {epsilon}.")
         if diagonal_min < 0:
             raise ValueError(f"DeLaN: diagonal_min must be >= 0, got {diagonal_min}.")
-        if energy_scale <= 0:
-            raise ValueError(f"DeLaN: energy_scale must be > 0, got {energy_scale}.")
         self.diagonal_shift, self.diagonal_min = float(diagonal_shift), float(diagonal_min)
         # a buffer, not a Python float: a collector's worker processes receive the model's tensors when the weights
         # are synced, never its attributes, so a unit set after they started (the identification's) reaches them only
         # this way. Not persistent: checkpoints keep it in the model's kwargs, as before
-        self.register_buffer("_energy_scale", torch.tensor(float(energy_scale), dtype=torch.float64), persistent=False)
+        self.register_buffer("_energy_scale", torch.ones((), dtype=torch.float64), persistent=False)
+        self.energy_scale = energy_scale  # the property's setter checks it
         self.learn_energy_scale = bool(learn_energy_scale)
         if self.learn_energy_scale:
             self.log_energy_gain = nn.Parameter(torch.zeros(()))
