@@ -7,6 +7,7 @@ which test references discriminate (oracle >= 3x better than model-free in RMSE)
 
     python benchmarks/protocol.py --env arm2dof            # 3 seeds, 10,000 plant steps
     python benchmarks/protocol.py --env crazyflie          # 3 seeds, 100,000 plant steps
+    python benchmarks/protocol.py --env iiwa               # 3 seeds, 50,000 plant steps (issue 8's bar)
     python benchmarks/protocol.py --env arm2dof --quick    # 1 seed, 2,000 steps: a smoke check of the script
 """
 from __future__ import annotations
@@ -24,8 +25,8 @@ ROWS = ("oracle", "modelfree", "untrained", "mlp", "llearn")
 LABELS = {"oracle": "oracle (true model)", "modelfree": "model-free (D = C = G = 0)", "untrained": "untrained DeLaN",
           "mlp": "black-box MLP", "llearn": "**L-Learning**"}
 # issue 7's acceptance: RMSE and ITAE ratios to the same-gains oracle on every test reference, gap closed on the
-# discriminating ones
-ACCEPT = {"arm2dof": {"rmse": 1.3, "itae": 2.0, "gap": 0.8}, "crazyflie": {"gap": 0.8}}
+# discriminating ones; issue 8's for the iiwa: RMSE <= 1.5x the oracle's on its test suite
+ACCEPT = {"arm2dof": {"rmse": 1.3, "itae": 2.0, "gap": 0.8}, "crazyflie": {"gap": 0.8}, "iiwa": {"rmse": 1.5}}
 DISCRIMINATES = 3.0
 
 
@@ -67,7 +68,7 @@ def main() -> None:
             "stability": stability}
     first = runs[0]
     lines = [
-        f"## The split protocol: {args.env} (issue 7)", "",
+        f"## The split protocol: {args.env} ({'issue 8' if args.env == 'iiwa' else 'issue 7'})", "",
         f"Command: `{data['command']}` — {data['date']} — {data['machine']}.",
         f"Seeds {args.seeds}; budget {first['samples']} plant steps per run, every one counted: "
         f"{first['identification_steps']} identification, {first['collected']} collected, "
@@ -104,10 +105,11 @@ def main() -> None:
         checks = {}
         if "rmse" in accept:
             checks[f"RMSE <= {accept['rmse']}x oracle"] = worst["rmse"] <= accept["rmse"]
+        if "itae" in accept:
             checks[f"ITAE <= {accept['itae']}x oracle"] = worst["itae"] <= accept["itae"]
-        if discriminating:
+        if discriminating and "gap" in accept:
             checks[f"gap closed >= {accept['gap']}"] = min(gaps) >= accept["gap"]
-        else:
+        elif not discriminating:
             checks["no worse than model-free"] = all(
                 table["llearn"][ref]["rmse"][i] <= table["modelfree"][ref]["rmse"][i] for i in range(len(runs)))
         summary["acceptance"][ref] = {"checks": checks, "worst_rmse_ratio": worst["rmse"],

@@ -552,7 +552,7 @@ def _save_rollout(result, names, out_dir: Path) -> None:
 
 
 _SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "iterations", "iteration", "updates", "collected",
-                 "validation_steps", "identification_steps", "selected_iteration",
+                 "validation_steps", "identification_steps", "selected_iteration", "excitation_sigma",
                  # algo=sysid / adaptive (llearn_torchrl/baselines): the fit and the adaptation rate chosen
                  "parameters", "least_squares_physical", "fit_relative_residual", "fit_rank", "adaptation_rate",
                  "validation_rates",

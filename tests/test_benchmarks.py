@@ -269,3 +269,12 @@ def test_select_setting_applies_its_rule_to_validation_figures_only(tmp_path, mo
     # ratios 0.5 and 1.5: geometric mean sqrt(0.75) = 0.866 < 1
     assert "| arm2dof | 7 | 2 | 1 | 0.500 |" in out and "Geometric mean of the ratios: 0.8660" in out
     assert "the default `algo.noise_shape` is **inertia**" in out
+
+
+def test_excitation_report_matches_the_training_run_and_sees_no_back_off_on_the_arm(monkeypatch):
+    """benchmarks/excitation.py replays a default arm run's identification (4 % of 10,000 steps): no round backs
+    off, and the std stays at 15 % of the limits."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    row = importlib.import_module("excitation").excitation("arm2dof", 0)
+    assert row["steps"] == 400 and row["back_offs"] == 0 and row["first_round_kept"] > 0.9
+    assert row["final_sigma_share"] == [0.15, 0.15]

@@ -19,7 +19,9 @@ from llearn_torchrl import (
 )
 from llearn_torchrl.checkpoint import load_controller, save_atomic
 from llearn_torchrl.envs import Arm2DOFEnv, TwoLinkArm, arm_trajectory
+from llearn_torchrl.envs.planar import PlanarArmEnv
 from llearn_torchrl.modules import inertia_noise_scale
+from llearn_torchrl.trainers import excite
 
 
 def _entry(tmp_path, *overrides, env="+env=arm2dof") -> str:
@@ -111,6 +113,55 @@ def test_noise_rule_resizes_the_inertia_shaped_noise_after_every_update_round():
         LLearningTrainer(collector=None, loss_module=trainer.loss_module, optimizer=trainer.optimizer,
                          replay_buffer=trainer.replay_buffer, controller=trainer.controller,
                          validation_env=trainer.validation_env, updates_per_iteration=1, noise_rule=rule)
+
+
+def _excite(env, sigma, **kwargs):
+    env.set_seed(2)
+    return excite(env, 480, sigma, generator=torch.Generator().manual_seed(3), **kwargs)
+
+
+def test_excitation_the_limits_suit_is_not_changed_by_the_back_off():
+    """On the arm at 15 % of its limits no round loses half its transitions: the forces equal a fixed std's."""
+    backed, fixed = (_excite(Arm2DOFEnv("random_sine", batch_size=8, max_tracking_error=1.0), [4.5, 4.5], min_kept=m,
+                             settle_kept=m) for m in (0.5, 0.0))
+    assert (backed["excitation_sigma"] == 4.5).all()
+    assert torch.equal(backed["action"], fixed["action"]) and torch.equal(backed["next", "q"], fixed["next", "q"])
+
+
+def _light_wrist(bound=1.0):
+    """A 2-link arm whose second link weighs 20 g: ~50x the first joint's acceleration per N m."""
+    return PlanarArmEnv(2, "sine", masses=[1.0, 0.02], lengths=[0.5, 0.5], torque_limit=30.0, batch_size=8,
+                        max_tracking_error=bound)
+
+
+def test_excitation_backs_off_the_light_joint_most_until_the_bursts_stay_in_bounds():
+    """At the 30 N m limit the light link leaves a 1 rad bound within a few steps (a fixed std keeps under 30 % of
+    each round); the back-off brings its std down first and furthest, and the last two rounds keep >= 80 %."""
+    env = _light_wrist()
+    data, fixed = _excite(env, [30.0, 30.0]), _excite(env, [30.0, 30.0], min_kept=0.0, settle_kept=0.0)
+    sigma = data["excitation_sigma"]
+    assert sigma[0, 0].tolist() == [30.0, 30.0] and sigma[0, 12].tolist() == [30.0, 7.5]  # round 2: the light one
+    assert sigma[0, -1, 1] < 0.05 * sigma[0, -1, 0]
+    kept = lambda d: float(1.0 - d["next", "terminated"][:, -24:].float().mean())  # noqa: E731  (the last 2 rounds)
+    assert kept(fixed) < 0.3 and kept(data) >= 0.8
+    with pytest.raises(ValueError, match="min_kept <= settle_kept"):
+        _excite(env, [30.0, 30.0], min_kept=0.9, settle_kept=0.5)
+
+
+def test_the_collection_noise_is_capped_where_the_excitation_backed_off():
+    """An identification that had to back off caps the force noise I_0 per joint at the std it ended with."""
+    def trainer_for(masses, sigma):
+        make = partial(PlanarArmEnv, 2, "sine", masses=masses, lengths=[0.5, 0.5], torque_limit=30.0, batch_size=8,
+                       max_tracking_error=1.0)
+        return _trainer(make(), DeLaN(2, hidden_sizes=(8,)), updates_per_iteration=2, sigma=[sigma, sigma],
+                        calibrate=True, identification=partial(_excite, make(), [sigma, sigma]))
+
+    tight, loose = trainer_for([1.0, 0.02], 30.0), trainer_for([1.0, 1.0], 4.5)
+    tight._identify(), loose._identify()
+    assert loose.excitation_sigma is None and (loose.noise.sigma_init == 4.5).all()
+    assert torch.allclose(tight.noise.sigma_init, torch.tensor(tight.excitation_sigma, dtype=torch.float32))
+    assert (tight.noise.sigma_init < 30.0).all()
+    assert tight.state_dict()["excitation_sigma"] == tight.excitation_sigma
 
 
 def test_diverging_episodes_are_dropped_counted_and_training_goes_on():

@@ -83,14 +83,18 @@ def test_planar_three_links_from_the_command(tmp_path):
 
 def test_the_iiwa_from_the_command(tmp_path):
     """The iiwa task end to end through the command: the oracle at the rule's gains tracks the test suite; and an
-    L-Learning run that cannot identify the plant stops with what to change. (Open-loop excitation at a share of this
-    URDF's 300 N m effort limits spins the 1e-3 kg m^2 wrist, and without feedback the arm falls under gravity: the
-    identification phase keeps too few transitions. Issue 8's per-joint recipe is still to come.)"""
+    L-Learning run identifies the plant. (Open-loop excitation at 15 % of this URDF's 300 N m effort limits spins the
+    1e-3 kg m^2 wrist past the 1 rad bound within a step, so the excitation backs off, lightest joints first, and
+    the collection noise is capped where it ended.)"""
     result = run_in_process(tmp_path / "oracle", "+env=iiwa", "algo=oracle", "env.test_trajectories=[fast_sine]",
                             "logger=none", "plot=false", "progress=false")
     assert result["env"] == "iiwa" and len(result["gains"]["H"]) == 7
     assert result["test"]["fast_sine"]["rmse"] < 0.01
-    with pytest.raises(SystemExit, match="identification phase kept .*noise_fraction"):
-        run_in_process(tmp_path / "llearn", "+env=iiwa", "env.num_workers=1", "env.num_envs=2",
-                       "collector.total_frames=1200", "collector.iterations=1", "algo.updates_per_iteration=5",
-                       "logger=none", "plot=false", "progress=false")
+    run = run_in_process(tmp_path / "llearn", "+env=iiwa", "env.num_workers=1", "env.num_envs=2",
+                         "collector.total_frames=1200", "collector.iterations=1", "algo.updates_per_iteration=300",
+                         "algo.identification_fraction=0.2", "env.test_trajectories=[fast_sine]", "algo.ablations=[]",
+                         "logger=none", "plot=false", "progress=false")
+    limit_share = 0.15 * 300.0
+    assert run["identification_steps"] == 240 and max(run["excitation_sigma"]) > 0.5 * limit_share  # shoulder
+    assert run["excitation_sigma"][-1] < 0.01 * limit_share  # the wrist, 1e-3 kg m^2
+    assert run["noise_sigma_init"] == pytest.approx(run["excitation_sigma"])

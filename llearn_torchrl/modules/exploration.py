@@ -94,6 +94,11 @@ class AnnealedGaussianNoise(TensorDictModuleBase):
         self.out_keys = [action_key]
 
     @property
+    def inertia(self) -> torch.nn.Module | None:
+        """The model that shapes the noise (``sigma_init`` is then an acceleration), or None (a force)."""
+        return self._inertia[0]
+
+    @property
     def iteration(self) -> int:
         """The current iteration ``k`` (1-based) of Algorithm 1."""
         return 1 + int(self.frames) // self.frames_per_batch

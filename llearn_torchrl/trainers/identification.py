@@ -15,33 +15,59 @@ from llearn_torchrl.envs.tracking import TrackingEnvBase
 
 @torch.no_grad()
 def excite(env: TrackingEnvBase, steps: int, sigma, *, generator: torch.Generator | None = None,
-           episode_steps: int = 12) -> TensorDict:
-    """``steps`` plant steps of zero-mean Gaussian forces of std ``sigma`` (per coordinate), clipped to the limits.
+           episode_steps: int = 12, min_kept: float = 0.5, settle_kept: float = 0.9,
+           back_off: float = 0.25) -> TensorDict:
+    r"""``steps`` plant steps of zero-mean Gaussian forces of std ``sigma`` (per coordinate), clipped to the limits.
 
     Each system restarts every ``episode_steps`` steps (at rest at a new start of its reference, so a family spreads
     the starts over its workspace): short bursts keep the plant near where it started, where a constant-inertia
     fit (:func:`estimate_scales`) describes it, and away from tumbling.
 
+    **Backing off.** ``sigma`` sized from the actuator limits alone can be far too strong for a light joint (the
+    iiwa's wrist: 15 % of its 300 N m limit turns it past a 1 rad bound within one step, so nothing is kept). After
+    each round of bursts (``episode_steps`` steps of every system), if fewer than ``min_kept`` of the round's
+    transitions stayed inside the env's tracking-error bound, the coordinates that accelerated most are excited
+    less: with :math:`r_j` coordinate j's RMS acceleration over the round (measured, finite differences of
+    ``qdot``), every std is scaled by :math:`\min(1, b\, \max_i r_i / r_j)` (``b = back_off``), so the largest
+    response falls by ``b`` and the coordinates already below ``b`` of it keep their std: the heavy joints stay
+    excited at the limits' share while a light wrist is brought down to the accelerations the rest reach. Once it
+    has backed off, it goes on after every round that keeps fewer than ``settle_kept`` (a plant the limits misjudge
+    is excited until nine transitions in ten stay in bounds, not until half do). On a plant the limits
+    suit, no round triggers it and the forces are exactly those of a fixed ``sigma``. The
+    std each transition was drawn with is returned under ``"excitation_sigma"``, so the caller can size later
+    noise from where the back-off ended (:class:`~llearn_torchrl.trainers.LLearningTrainer` does).
+
     Returns the transitions as a ``[systems, steps / systems]`` TensorDict with the keys of a collector's batch
     (``q``, ``qdot``, ``time``, ``action`` and ``("next", ...)``: ``q``, ``qdot``, ``u_applied``, ``terminated``,
-    ``done`` (set where a burst or an episode ended), ...). ``steps`` must be a multiple of the env's number of
-    systems.
+    ``done`` (set where a burst or an episode ended), ...) and ``excitation_sigma``. ``steps`` must be a multiple of
+    the env's number of systems.
 
     Examples:
         >>> from llearn_torchrl.envs import Arm2DOFEnv
         >>> data = excite(Arm2DOFEnv("sine", batch_size=4), 96, sigma=4.5)
         >>> data.shape, bool(data["action"].abs().max() <= 30)
         (torch.Size([4, 24]), True)
+
+        Forces far beyond what the arm can take inside a 0.01 rad bound: the std backs off after the first round.
+
+        >>> tight = Arm2DOFEnv("sine", batch_size=4, max_tracking_error=0.01)
+        >>> data = excite(tight, 96, sigma=30.0, generator=torch.Generator().manual_seed(0))
+        >>> data["excitation_sigma"][0, 0].tolist(), bool((data["excitation_sigma"][0, -1] < 30).all())
+        ([30.0, 30.0], True)
     """
     base = getattr(env, "base_env", env)
     systems = max(base.batch_size.numel(), 1)
     if steps <= 0 or steps % systems:
         raise ValueError(f"excite: steps ({steps}) must be a positive multiple of the env's {systems} systems.")
-    sigma = torch.as_tensor(sigma, dtype=base.dtype).expand(base.n_dof)
     if episode_steps < 1:
         raise ValueError(f"excite: episode_steps must be >= 1, got {episode_steps}.")
+    if not 0.0 <= min_kept <= settle_kept <= 1.0 or not 0.0 < back_off < 1.0:
+        raise ValueError(f"excite: expected 0 <= min_kept <= settle_kept <= 1 and 0 < back_off < 1, got min_kept="
+                         f"{min_kept}, settle_kept={settle_kept}, back_off={back_off}.")
+    sigma = torch.as_tensor(sigma, dtype=base.dtype).expand(base.n_dof).clone()
     base.reset_systems()
     rows, nexts = [], []
+    response, ended, target = [], 0, min_kept
     for k in range(steps // systems):
         obs = base.measure()
         u = sigma * torch.randn(obs["q"].shape, generator=generator, dtype=base.dtype)
@@ -50,8 +76,22 @@ def excite(env: TrackingEnvBase, steps: int, sigma, *, generator: torch.Generato
         done = terminated | truncated
         if (k + 1) % episode_steps == 0:
             done = torch.ones_like(done)
-        rows.append({**obs, "action": u})
-        nexts.append({**base.measure(), **extra, "terminated": terminated, "truncated": truncated, "done": done})
+        nxt = base.measure()
+        rows.append({**obs, "action": u, "excitation_sigma": sigma.expand_as(u).clone()})
+        nexts.append({**nxt, **extra, "terminated": terminated, "truncated": truncated, "done": done})
+        ended += int(terminated.sum())
+        response.append((nxt["qdot"] - obs["qdot"]).reshape(-1, base.n_dof).cpu() / base.control_dt)
+        if (k + 1) % episode_steps == 0:  # the round of bursts is over: back off if too much of it left the bound
+            if ended > (1.0 - target) * systems * episode_steps:
+                acc = torch.cat(response)
+                acc = acc[torch.isfinite(acc).all(-1)]
+                r = acc.pow(2).mean(0).sqrt() if acc.numel() else torch.ones(base.n_dof, dtype=acc.dtype)
+                if not (r > 0).any():
+                    r = torch.ones_like(r)
+                scale = (back_off * r.max() / r.clamp_min(1e-30)).clamp(max=1.0)
+                sigma = sigma * scale.to(sigma)
+                target = settle_kept
+            response, ended = [], 0
         if done.any():
             base.reset_systems(done.reshape(base.batch_size))
     stack = lambda items: {k: torch.stack([r[k] for r in items], -2) for k in items[0]}  # noqa: E731

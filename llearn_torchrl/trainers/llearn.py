@@ -168,6 +168,7 @@ class LLearningTrainer:
         self.updates = 0
         self.diverged_transitions = 0
         self.scales: dict | None = None
+        self.excitation_sigma: list[float] | None = None  # set where the identification's excitation backed off
         self.best: dict = {"rmse": math.inf, "itae": math.inf, "iteration": 0, "samples": 0}
         self.best_state: dict | None = None
         self.history: list[dict] = []
@@ -194,7 +195,8 @@ class LLearningTrainer:
             "replay_buffer": self.replay_buffer.state_dict(), "iteration": self.iteration, "collected": self.collected,
             "validation_steps": self.validation_steps, "identification_steps": self.identification_steps,
             "updates": self.updates, "diverged_transitions": self.diverged_transitions, "scales": self.scales,
-            "best": self.best, "best_state": self.best_state, "history": self.history, "timer": dict(self.timer.totals),
+            "excitation_sigma": self.excitation_sigma, "best": self.best, "best_state": self.best_state,
+            "history": self.history, "timer": dict(self.timer.totals),
             "torch_rng": torch.get_rng_state(),
         }
 
@@ -215,6 +217,7 @@ class LLearningTrainer:
         self.validation_steps, self.identification_steps = state["validation_steps"], state["identification_steps"]
         self.diverged_transitions, self.scales, self.best = state["diverged_transitions"], state["scales"], state["best"]
         self.best_state, self.history = state["best_state"], state["history"]
+        self.excitation_sigma = state.get("excitation_sigma")
         self.timer.totals = dict(state["timer"])
         torch.set_rng_state(state["torch_rng"])
 
@@ -285,10 +288,27 @@ class LLearningTrainer:
             self.scales = estimate_scales(q, qdot, qddot, u, angular)
             self.controller.model.energy_scale = self.scales["inertia_scale"]
             self.loss_module.force_scale.copy_(torch.as_tensor(self.scales["force_scale"]))
+        self._noise_from_excitation(data)
         with self.timer("train"):
             self._update()
             if self.collector is not None:
                 self.collector.update_policy_weights_()
+
+    def _noise_from_excitation(self, data: TensorDictBase) -> None:
+        """Where the excitation backed off (:func:`~llearn_torchrl.trainers.identification.excite`), the limits
+        misjudged the plant: the collection's force noise ``I_0`` is capped per coordinate at the std the excitation
+        ended with (an inertia-shaped noise, whose ``I_0`` is an acceleration from the model, is left alone)."""
+        if self.noise is None or self.noise.inertia is not None or "excitation_sigma" not in data.keys():
+            return
+        used = data["excitation_sigma"].reshape(-1, self.controller.n_dof)
+        first, last = used[0], used.amin(0)
+        if (last < first).any():
+            capped = torch.minimum(self.noise.sigma_init, last.to(self.noise.sigma_init))
+            if capped.shape == self.noise.sigma_init.shape:
+                self.noise.sigma_init.copy_(capped)  # in place: the collector's workers receive it with the weights
+            else:  # a scalar I_0 becomes one per coordinate (in this process; train.py passes one per coordinate)
+                self.noise.sigma_init = capped
+            self.excitation_sigma = last.tolist()
 
     def _sink(self, data: TensorDictBase) -> None:
         if self.transition_sink is not None:
@@ -375,6 +395,7 @@ class LLearningTrainer:
             "train_time_s": times.get("collect", 0.0) + times.get("train", 0.0),
             "time_collect_s": times.get("collect", 0.0), "time_update_s": times.get("train", 0.0),
             "time_eval_s": times.get("eval", 0.0), **({"scales": self.scales} if self.scales else {}),
+            **({"excitation_sigma": self.excitation_sigma} if self.excitation_sigma else {}),
         }
 
     def _log(self, record: dict) -> None:
