@@ -37,7 +37,7 @@ def main() -> None:
              "of imports for a fresh process); train = collection + updates (train_time_s, the paper's definition); "
              "eval = the per-iteration validation rollouts; the rest of the wall time is the identification, the MLP "
              "ablation's fit and the test suite.", "",
-             "| env | plant steps | seeds | wall (s) | train (s) | collect / update / eval (s) | updates | ms/update "
+             "| env | plant steps | seeds | wall (s) | train (s) | collect / update / eval (s) | updates (per seed) | ms/update "
              "| first test RMSE | target (wall) | paper (train) |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     data = {}
@@ -49,7 +49,7 @@ def main() -> None:
         per_update = [1e3 * r["time_update_s"] / max(r["updates"], 1) for r in runs]
         met = "met" if max(walls) <= TARGETS[env] else "NOT met"
         lines.append(f"| {env} | {runs[0]['samples']} | {len(seeds)} | {mean_std(walls)} | "
-                     f"{mean_std([r['train_time_s'] for r in runs])} | {parts} | {runs[0]['updates']} | "
+                     f"{mean_std([r['train_time_s'] for r in runs])} | {parts} | {'/'.join(str(r['updates']) for r in runs)} | "
                      f"{mean_std(per_update)} | {mean_std([r['rmse'] for r in runs])} | <= {TARGETS[env]:.0f} s: {met} "
                      f"(every seed) | {PAPER[env]} |")
         print(lines[-1], flush=True)

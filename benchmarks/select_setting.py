@@ -10,6 +10,11 @@ RMSE(candidate) / validation RMSE(baseline) is below 1. No test figure enters th
         --fixed algo.noise_shape=force --section lr-selection --from DIR   # runs already made: DIR/{env}-{label}-s{seed}/
     python benchmarks/select_setting.py --override algo.updates_per_iteration --values 1000 4000 \
         --candidate-extra algo.optim.lr=0.01 --section fit-budget-selection   # a candidate of two settings
+    python benchmarks/select_setting.py --override algo.fit_tolerance --values null 0.05 --labels default tol0.05 \
+        --envs planar3=planar:env.n_links=3 iiwa --max-env-ratio 1.05 --from DIR   # other plants, a per-plant guard
+
+``--envs NAME[=ENV:OVERRIDE,...]`` replaces the two shipped envs (a label, the ``+env`` name and its overrides);
+``--max-env-ratio`` adds a second condition: no env's own geometric mean above it.
 """
 from __future__ import annotations
 
@@ -24,12 +29,20 @@ from _report import command, machine, run_training, stamp, write_section
 ENVS = ("arm2dof", "crazyflie")
 
 
+def parse_env(spec: str) -> tuple[str, str, list[str]]:
+    """``NAME[=ENV:OVERRIDE,...]`` -> (label, env, overrides); a bare name is its own env with no overrides."""
+    label, _, rest = spec.partition("=")
+    env, _, overrides = (rest or label).partition(":")
+    return label, env, [o for o in overrides.split(",") if o]
+
+
 def validation_rmse(run: Path | None, env: str, seed: int, overrides: list[str]) -> float:
     """The run's validation RMSE: read from ``run/eval.json`` when it exists, else a new run in this process."""
     if run is not None and (run / "eval.json").exists():
         return float(json.loads((run / "eval.json").read_text())["validation"]["rmse"])
+    env, _, env_overrides = parse_env(env)
     out = Path(tempfile.mkdtemp(prefix=f"select-{env}-{seed}-"))
-    result = run_training([f"+env={env}", "algo=llearn", f"seed={seed}", *overrides, "algo.ablations=[]",
+    result = run_training([f"+env={env}", *env_overrides, "algo=llearn", f"seed={seed}", *overrides, "algo.ablations=[]",
                            "logger=none", "progress=false", "plot=false"], out)
     return float(result["validation"]["rmse"])
 
@@ -43,39 +56,51 @@ def main() -> None:
     parser.add_argument("--candidate-extra", nargs="*", default=[], help="further overrides of the candidate's runs only")
     parser.add_argument("--seeds", type=int, nargs="+", default=[3, 4, 5])
     parser.add_argument("--from", dest="source", type=Path, default=None, help="folder of finished runs")
+    parser.add_argument("--envs", nargs="+", default=list(ENVS), help="NAME or NAME=ENV:OVERRIDE,... (see above)")
+    parser.add_argument("--max-env-ratio", type=float, default=None, help="no env's geometric mean above this")
     parser.add_argument("--section", default="setting-selection")
     parser.add_argument("--write", action="store_true")
     args = parser.parse_args()
     labels = args.labels or args.values
-    rows, ratios = [], []
-    for env in ENVS:
+    rows, ratios, per_env = [], [], {}
+    for spec in args.envs:
+        env = parse_env(spec)[0]
         for seed in args.seeds:
             extras = ([], args.candidate_extra)
-            value = [validation_rmse(None if args.source is None else args.source / f"{env}-{label}-s{seed}", env, seed,
-                                     [*args.fixed, f"{args.override}={v}", *extra])
+            value = [validation_rmse(None if args.source is None else args.source / f"{env}-{label}-s{seed}", spec,
+                                     seed, [*args.fixed, f"{args.override}={v}", *extra])
                      for v, label, extra in zip(args.values, labels, extras)]
             ratio = value[1] / value[0]
             ratios.append(ratio)
+            per_env.setdefault(env, []).append(ratio)
             rows.append(f"| {env} | {seed} | {value[0]:.4g} | {value[1]:.4g} | {ratio:.3f} |")
-    mean = math.exp(sum(math.log(r) for r in ratios) / len(ratios))
+    geo = lambda xs: math.exp(sum(math.log(r) for r in xs) / len(xs))  # noqa: E731
+    mean, env_means = geo(ratios), {env: geo(xs) for env, xs in per_env.items()}
     base, cand = args.values
-    choice = cand if mean < 1 else base
+    guard = args.max_env_ratio is None or max(env_means.values()) <= args.max_env_ratio
+    choice = cand if mean < 1 and guard else base
     fixed = f" with `{' '.join(args.fixed)}`" if args.fixed else ""
     extra = f" (the candidate also with `{' '.join(args.candidate_extra)}`)" if args.candidate_extra else ""
     lines = [f"## `{args.override}` chosen on validation: {base} or {cand} (issues 7 and 8)", "",
              f"Command: `{command()}` — {stamp()} — {machine()}.",
              f"The rule, fixed before the runs: on seeds no table uses, `algo=llearn`{fixed} with each value"
              f"{extra} (`algo.ablations=[]`, the rest default); {cand} becomes the default if the geometric mean of the "
-             f"validation RMSE ratios {cand} / {base} is below 1. No test figure enters the choice.", "",
+             f"validation RMSE ratios {cand} / {base} is below 1"
+             + (f" and no env's own geometric mean is above {args.max_env_ratio}" if args.max_env_ratio else "")
+             + ". No test figure enters the choice.", "",
              f"| env | seed | validation RMSE, {base} | validation RMSE, {cand} | {cand} / {base} |",
              "|---|---|---|---|---|", *rows, "",
+             "Geometric mean of the ratios per env: " + ", ".join(f"{e} {m:.4f}" for e, m in env_means.items()) + ".",
+             "",
              f"Geometric mean of the ratios: {mean:.4f}, so the default `{args.override}` is **{choice}**."]
     markdown = "\n".join(lines)
     print(markdown)
     if args.write:
         write_section(args.section, markdown, {"override": args.override, "values": args.values, "seeds": args.seeds,
                                                 "fixed": args.fixed, "candidate_extra": args.candidate_extra,
-                                                "ratios": ratios, "geometric_mean": mean, "choice": choice})
+                                                "envs": args.envs, "ratios": ratios, "env_means": env_means,
+                                                "geometric_mean": mean, "max_env_ratio": args.max_env_ratio,
+                                                "choice": choice})
 
 
 if __name__ == "__main__":

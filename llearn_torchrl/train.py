@@ -404,6 +404,8 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
         select_by=algo.select_by, store_validation=not paper, gain_rule=rule, identification=excitation,
         calibrate=bool(identification) and auto_inertia,
         transition_sink=None if recorder is None else lambda data: recorder.add(data.cpu()), noise_rule=noise_rule,
+        fit_tolerance=None if paper else algo.get("fit_tolerance"),
+        max_update_chunks=1 if paper else int(algo.get("max_update_chunks", 1)),
     )
     if state is not None:
         trainer.load_state_dict(state)
@@ -553,6 +555,7 @@ def _save_rollout(result, names, out_dir: Path) -> None:
 
 _SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "iterations", "iteration", "updates", "collected",
                  "validation_steps", "identification_steps", "selected_iteration", "excitation_sigma",
+                 "extra_update_chunks",
                  # algo=sysid / adaptive (llearn_torchrl/baselines): the fit and the adaptation rate chosen
                  "parameters", "least_squares_physical", "fit_relative_residual", "fit_rank", "adaptation_rate",
                  "validation_rates",

@@ -271,6 +271,22 @@ def test_select_setting_applies_its_rule_to_validation_figures_only(tmp_path, mo
     assert "the default `algo.noise_shape` is **inertia**" in out
 
 
+def test_select_setting_guard_keeps_the_baseline_when_one_env_gets_worse(tmp_path, monkeypatch, capsys):
+    """Other envs by label (``--envs``); an overall gain that one env pays for fails ``--max-env-ratio``."""
+    for env, ratio in (("planar3", 1.1), ("iiwa", 0.2)):
+        for label, rmse in (("default", 1.0), ("tol", ratio)):
+            run = tmp_path / f"{env}-{label}-s7"
+            run.mkdir()
+            (run / "eval.json").write_text(json.dumps({"validation": {"rmse": rmse}}))
+    args = ["--override", "algo.fit_tolerance", "--values", "null", "0.05", "--labels", "default", "tol", "--envs",
+            "planar3=planar:env.n_links=3", "iiwa", "--from", str(tmp_path), "--seeds", "7"]
+    _script(monkeypatch, "select_setting", *args)
+    out = capsys.readouterr().out
+    assert "per env: planar3 1.1000, iiwa 0.2000" in out and "the default `algo.fit_tolerance` is **0.05**" in out
+    _script(monkeypatch, "select_setting", *args, "--max-env-ratio", "1.05")
+    assert "the default `algo.fit_tolerance` is **null**" in capsys.readouterr().out
+
+
 def test_excitation_report_matches_the_training_run_and_sees_no_back_off_on_the_arm(monkeypatch):
     """benchmarks/excitation.py replays a default arm run's identification (4 % of 10,000 steps): no round backs
     off, and the std stays at 15 % of the limits."""

@@ -13,6 +13,7 @@ from llearn_torchrl import (
     LyapunovController,
     make_collector,
     make_controller,
+    make_lr_scheduler,
     make_noise,
     make_optimizer,
     make_replay_buffer,
@@ -236,3 +237,28 @@ def test_a_run_whose_validation_rollouts_all_diverge_stops_with_what_to_change()
         validation_env=Arm2DOFEnv("quintic", max_tracking_error=1e-9), updates_per_iteration=1, progress=False)
     with pytest.raises(FloatingPointError, match="every validation rollout diverged.*sliding_rate"):
         trainer.train()
+
+
+def _fitted(fit_tolerance, **kwargs):
+    torch.manual_seed(0)
+    env, model = Arm2DOFEnv("quintic", batch_size=8), DeLaN(2, hidden_sizes=(8,))
+    trainer = _trainer(env, model, updates_per_iteration=3, sigma=1.0, select_by="last", fit_tolerance=fit_tolerance,
+                       **kwargs)
+    trainer.lr_scheduler = make_lr_scheduler(trainer.optimizer, total_updates=6, warmup_updates=0, final_fraction=0.5)
+    return trainer, trainer.train()
+
+
+def test_fit_to_a_tolerance_runs_extra_chunks_only_while_the_fit_is_short():
+    """A tolerance no fit reaches runs every chunk of every round, at the rate the schedule reached (the schedule
+    steps only in the first chunk); one every fit meets changes nothing, to the bit."""
+    _, fixed = _fitted(None)
+    _, summary_met = _fitted(1e9, max_update_chunks=4)
+    short, summary_short = _fitted(1e-12, max_update_chunks=4)
+    assert fixed["updates"] == summary_met["updates"] == 6 and summary_met["extra_update_chunks"] == 0
+    assert summary_met["rmse"] == fixed["rmse"]
+    assert summary_short["updates"] == 2 * 4 * 3 and summary_short["extra_update_chunks"] == 2 * 3
+    assert short.lr_scheduler.last_epoch == 6 and short.state_dict()["extra_update_chunks"] == 6
+    with pytest.raises(ValueError, match="fit_tolerance"):
+        _fitted(0.0)
+    with pytest.raises(ValueError, match="max_update_chunks"):
+        _fitted(0.05, max_update_chunks=0)

@@ -97,6 +97,11 @@ class LLearningTrainer:
         noise_rule: ``noise_rule(model) -> I_0`` (e.g. :func:`~llearn_torchrl.modules.inertia_noise_scale` with the
             workspace and the actuator limits), written into ``noise.sigma_init`` after every update round, like the
             gains.
+        fit_tolerance, max_update_chunks: fit to a tolerance rather than a fixed count. A round runs
+            ``updates_per_iteration`` updates, then, while its force relative error over the last 10 updates (RMS
+            force error / RMS force, as logged) is above ``fit_tolerance``, up to ``max_update_chunks - 1`` more
+            chunks of as many updates at the learning rate the schedule had reached (the schedule is not stretched).
+            ``None`` (the default): one chunk, a fixed count. ``summary["extra_update_chunks"]`` counts the extras.
 
     A run interrupted between iterations continues from :meth:`state_dict`: build the same components with a
     collector for the remaining frames, call :meth:`load_state_dict`, then :meth:`train`.
@@ -144,6 +149,8 @@ class LLearningTrainer:
         calibrate: bool = False,
         transition_sink: Callable[[TensorDictBase], None] | None = None,
         noise_rule: Callable[[torch.nn.Module], float] | None = None,
+        fit_tolerance: float | None = None,
+        max_update_chunks: int = 1,
     ) -> None:
         if updates_per_iteration < 0:
             raise ValueError(f"updates_per_iteration: expected >= 0, got {updates_per_iteration}.")
@@ -153,6 +160,10 @@ class LLearningTrainer:
             raise ValueError("noise_rule needs the exploration module it sizes: pass noise=...")
         if calibrate and identification is None:
             raise ValueError("calibrate=True needs the identification data: pass identification=...")
+        if fit_tolerance is not None and not fit_tolerance > 0:
+            raise ValueError(f"fit_tolerance: expected a positive relative force error or None, got {fit_tolerance}.")
+        if max_update_chunks < 1:
+            raise ValueError(f"max_update_chunks: expected >= 1, got {max_update_chunks}.")
         self.collector, self.loss_module, self.optimizer = collector, loss_module, optimizer
         self.replay_buffer, self.controller, self.validation_env = replay_buffer, controller, validation_env
         self.updates_per_iteration, self.e_min, self.grad_clip = int(updates_per_iteration), float(e_min), grad_clip
@@ -160,6 +171,9 @@ class LLearningTrainer:
         self.lr_scheduler, self.select_by, self.store_validation = lr_scheduler, select_by, bool(store_validation)
         self.gain_rule, self.identification, self.calibrate = gain_rule, identification, bool(calibrate)
         self.transition_sink, self.noise_rule = transition_sink, noise_rule
+        self.fit_tolerance = None if fit_tolerance is None else float(fit_tolerance)
+        self.max_update_chunks = int(max_update_chunks)
+        self.extra_update_chunks = 0
         self.timer = Timer()
         self.iteration = 0
         self.collected = 0
@@ -194,7 +208,8 @@ class LLearningTrainer:
             "lr_scheduler": None if self.lr_scheduler is None else self.lr_scheduler.state_dict(),
             "replay_buffer": self.replay_buffer.state_dict(), "iteration": self.iteration, "collected": self.collected,
             "validation_steps": self.validation_steps, "identification_steps": self.identification_steps,
-            "updates": self.updates, "diverged_transitions": self.diverged_transitions, "scales": self.scales,
+            "updates": self.updates, "extra_update_chunks": self.extra_update_chunks,
+            "diverged_transitions": self.diverged_transitions, "scales": self.scales,
             "excitation_sigma": self.excitation_sigma, "best": self.best, "best_state": self.best_state,
             "history": self.history, "timer": dict(self.timer.totals),
             "torch_rng": torch.get_rng_state(),
@@ -218,6 +233,7 @@ class LLearningTrainer:
         self.diverged_transitions, self.scales, self.best = state["diverged_transitions"], state["scales"], state["best"]
         self.best_state, self.history = state["best_state"], state["history"]
         self.excitation_sigma = state.get("excitation_sigma")
+        self.extra_update_chunks = state.get("extra_update_chunks", 0)
         self.timer.totals = dict(state["timer"])
         torch.set_rng_state(state["torch_rng"])
 
@@ -236,26 +252,31 @@ class LLearningTrainer:
 
     def _update(self) -> dict[str, float]:
         losses, rmses, relative = [], [], []
-        for _ in range(self.updates_per_iteration):
-            batch = self.replay_buffer.sample()
-            out = self.loss_module(batch)
-            loss = out["loss_delan"]
-            if not torch.isfinite(loss):
-                raise FloatingPointError(
-                    f"DeLaN loss became {float(loss.detach())} at iteration {self.iteration}; training stopped. The best "
-                    "model so far is kept; lower the learning rate or enable grad_clip."
-                )
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if self.grad_clip is not None:
-                torch.nn.utils.clip_grad_norm_(self.loss_module.parameters(), self.grad_clip)
-            self.optimizer.step()
-            self.updates += 1
-            if self.lr_scheduler is not None:
-                self.lr_scheduler.step()
-            losses.append(loss.detach())
-            rmses.append(out["force_rmse"])
-            relative.append(out["force_relative_error"])
+        for chunk in range(self.max_update_chunks):
+            if chunk and not self._fit_short(relative):
+                break
+            if chunk:
+                self.extra_update_chunks += 1
+            for _ in range(self.updates_per_iteration):
+                batch = self.replay_buffer.sample()
+                out = self.loss_module(batch)
+                loss = out["loss_delan"]
+                if not torch.isfinite(loss):
+                    raise FloatingPointError(
+                        f"DeLaN loss became {float(loss.detach())} at iteration {self.iteration}; training stopped. "
+                        "The best model so far is kept; lower the learning rate or enable grad_clip."
+                    )
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if self.grad_clip is not None:
+                    torch.nn.utils.clip_grad_norm_(self.loss_module.parameters(), self.grad_clip)
+                self.optimizer.step()
+                self.updates += 1
+                if self.lr_scheduler is not None and not chunk:  # extra chunks hold the rate the schedule reached
+                    self.lr_scheduler.step()
+                losses.append(loss.detach())
+                rmses.append(out["force_rmse"])
+                relative.append(out["force_relative_error"])
         if self.gain_rule is not None:
             self._set_gains(self.gain_rule(self.controller.model))
         if self.noise_rule is not None:
@@ -264,6 +285,12 @@ class LLearningTrainer:
             return {}
         return {"loss": float(torch.stack(losses).mean()), "force_rmse": float(torch.stack(rmses)[-10:].mean()),
                 "force_relative_error": float(torch.stack(relative)[-10:].mean())}
+
+    def _fit_short(self, relative: list[torch.Tensor]) -> bool:
+        """Whether the round's fit is still short of ``fit_tolerance``: its force relative error over the last 10
+        updates (the figure the round reports) is above it."""
+        return (self.fit_tolerance is not None and bool(relative)
+                and float(torch.stack(relative)[-10:].mean()) > self.fit_tolerance)
 
     def _identify(self) -> None:
         """The identification phase: excite, store, calibrate the scales, one round of updates (and gains)."""
@@ -391,7 +418,7 @@ class LLearningTrainer:
             **self.best, "samples": self.samples, "collected": self.collected, "validation_steps": self.validation_steps,
             "identification_steps": self.identification_steps, "diverged_transitions": self.diverged_transitions,
             "transitions_stored": len(self.replay_buffer), "iterations": self.iteration, "updates": self.updates,
-            "selected_iteration": self.best["iteration"],
+            "extra_update_chunks": self.extra_update_chunks, "selected_iteration": self.best["iteration"],
             "train_time_s": times.get("collect", 0.0) + times.get("train", 0.0),
             "time_collect_s": times.get("collect", 0.0), "time_update_s": times.get("train", 0.0),
             "time_eval_s": times.get("eval", 0.0), **({"scales": self.scales} if self.scales else {}),

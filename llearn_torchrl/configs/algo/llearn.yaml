@@ -21,6 +21,10 @@ optim:
 buffer_size: 1000000     # replay buffer capacity (transitions)
 batch_size: 512
 updates_per_iteration: 1000
+fit_tolerance: 0.05      # fit to a tolerance, a relative force error (RMS error / RMS force): while a round's fit is
+max_update_chunks: 4     # above it, up to this many chunks of updates_per_iteration in all, the extras at the rate
+                         # the schedule reached (null: one chunk, a fixed count). Chosen on validation, unused seeds
+                         # (docs/results.md, fit-tolerance-selection)
 e_min: 0.0               # E_min of Algorithm 1: stop once the validation RMSE is below it (0 = never)
 select_by: rmse          # the model kept: best validation rmse | itae (mean over the validation references) | last
 gains:                   # protocol=split, controller.Lambda/H null: the gain rule (llearn_torchrl/modules/gains.py),
