@@ -217,7 +217,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     if "mlp" in ablations:
         result["mlp_parameters"] = ablations["mlp"]["parameters"]
     if trainer is not None:  # what the run's own rules ended with: the selected model's energy unit, the noise's I_0
-        result["energy_unit"] = float(trainer.controller.model.scale())
+        result["energy_unit"] = float(trainer.controller.model.scale().detach())
         result["noise_sigma_init"] = trainer.noise.sigma_init.tolist()
     _save_rollout(test, roles["test"], out_dir)
     if cfg.get("save_dataset", False) and cfg.algo.name != "llearn":  # an oracle or model-free run: its test rollouts

@@ -255,6 +255,7 @@ def test_training_improves_tracking_and_its_log_round_trips_through_the_fit(tmp_
 
     _run(tmp_path, "+env=arm2dof", "collector.total_frames=2000", "collector.iterations=2",
          "algo.updates_per_iteration=150", "env.test_trajectories=[quintic,chirp]", "algo.ablations=[untrained,modelfree]",
+         "algo.fit_tolerance=null",  # the fixed count its figures above were measured at
          "save_dataset=true", "logger=none", "plot=false", "progress=false")
     result = json.loads((tmp_path / "eval.json").read_text())
     for name in ("quintic", "chirp"):
