@@ -24,6 +24,7 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
 import llearn_torchrl
+from llearn_torchrl.train import _identification_steps
 from llearn_torchrl.trainers import excite
 
 PLANTS = {"arm2dof": [], "crazyflie": [], "planar n=3": ["env.n_links=3"],
@@ -40,7 +41,7 @@ def excitation(label: str, seed: int, episode_steps: int = 12) -> dict:
     cfg = _config(label.split()[0], PLANTS[label])
     task = instantiate(cfg.env.task)
     systems = int(cfg.env.num_envs)
-    steps = int(round(float(cfg.algo.identification_fraction) * int(cfg.collector.total_frames) / systems)) * systems
+    steps = _identification_steps(cfg, systems)
     env = task.env(cfg.env.train_trajectory, batch_size=systems,
                    max_tracking_error=float(cfg.env.collection_max_tracking_error))
     env.set_seed(seed + 2)

@@ -253,9 +253,9 @@ class LLearningTrainer:
     def _update(self) -> dict[str, float]:
         losses, rmses, relative = [], [], []
         for chunk in range(self.max_update_chunks):
-            if chunk and not self._fit_short(relative):
-                break
             if chunk:
+                if not self._fit_short(relative):
+                    break
                 self.extra_update_chunks += 1
             for _ in range(self.updates_per_iteration):
                 batch = self.replay_buffer.sample()
