@@ -54,9 +54,9 @@ class Method:
 # this table's oracle and model-free rows are runs of their own, and its untrained / MLP rows are those of the
 # protocol runs at the full budget.
 _LLEARN = ("algo=llearn", "algo.ablations=[]")
-# L-Learning with a larger fitting budget (issue 8: the planar 3-link fit was under-trained at the default 1,000
-# updates per iteration and lr 0.003); the same plant steps, not the default recipe: a fixed 4000 per round (no fit
-# tolerance, as when its runs were made)
+# L-Learning with a larger fitting budget (issue 8: the planar 3-link fit was under-trained at 1,000 updates per
+# iteration and lr 0.003, the default then); the same plant steps, not the default recipe: a fixed 4000 per round (no
+# fit tolerance, as when its runs were made)
 _FIT4X = Method("llearn-fit4x", "L-Learning, 4x updates (4000 per iteration, lr 0.01)",
                 ("algo=llearn", "algo.optim.lr=0.01", "algo.updates_per_iteration=4000", "algo.fit_tolerance=null"),
                 (10000,), quick=False)

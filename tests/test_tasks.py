@@ -93,7 +93,9 @@ def test_the_iiwa_from_the_command(tmp_path):
     run = run_in_process(tmp_path / "llearn", "+env=iiwa", "env.num_workers=1", "env.num_envs=2",
                          "collector.total_frames=1200", "collector.iterations=1", "algo.updates_per_iteration=300",
                          "algo.identification_fraction=0.2", "env.test_trajectories=[fast_sine]", "algo.ablations=[]",
-                         "algo.fit_tolerance=null",  # a fixed 300 updates per round: this test is about identification
+                         # a fixed 300 updates per round at the former lr 0.003: this test is about identification (at
+                         # lr 0.01, 300 updates leave a model whose validation rollouts diverge on this plant)
+                         "algo.fit_tolerance=null", "algo.optim.lr=0.003",
                          "logger=none", "plot=false", "progress=false")
     limit_share = 0.15 * 300.0
     assert run["identification_steps"] == 240 and max(run["excitation_sigma"]) > 0.5 * limit_share  # shoulder

@@ -13,7 +13,8 @@ loss:                    # DeLaNLoss, eq. (12)
   acceleration: finite_difference  # finite_difference | simulator (labelled ablation)
   loss_function: l2      # l2 (eq. 12) | mse
 optim:
-  lr: 0.003
+  lr: 0.01               # Adam; chosen on validation, unused seeds, with the fit tolerance (docs/results.md,
+                         # lr-tolerance-selection; 0.003 before, kept by lr-selection under a fixed update count)
   warmup_updates: 300    # linear warm-up of the learning rate (the first updates see large force errors)
   final_lr_fraction: 0.01  # cosine decay to this fraction of lr over all updates (1 = constant)
   weight_decay: 0.0
