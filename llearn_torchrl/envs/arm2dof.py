@@ -10,7 +10,9 @@ from llearn_torchrl.envs.trajectories import (
     ChirpTrajectory,
     MultiSineTrajectory,
     QuinticTrajectory,
+    RandomMixture,
     RandomMultiSine,
+    RandomPointToPoint,
     SineTrajectory,
     SmoothStart,
     Trajectory,
@@ -18,7 +20,7 @@ from llearn_torchrl.envs.trajectories import (
 )
 
 ARM_TRAJECTORIES = (
-    "sine", "quintic", "chirp", "spline", "lissajous", "fast_sine", "random_sine", "validation_sine",
+    "sine", "quintic", "chirp", "spline", "lissajous", "fast_sine", "random_sine", "random_mix", "validation_sine",
 )
 #: The split protocol's references (``configs/env/arm2dof.yaml``): the training family, the validation reference
 #: (a fixed draw of another seed of that family) and the scored suite: the paper's two plus four families of which
@@ -51,7 +53,10 @@ def arm_trajectory(name: str, *, batch_size=(), **overrides) -> Trajectory:
       system (``batch_size``), redrawn at every episode start. The offsets span the arm's working range (about
       +-1 rad) with a margin, because a learned model is least accurate where its data thin out: with offsets in
       ``[-1, 1]`` the data were sparse near the quintic's goal, and so was the model (docs/results.md, commentary).
-    * ``validation_sine``: one fixed member of the same family drawn with another seed (1000).
+    * ``random_mix``: the family that fills the box ``random_sine`` reaches (``[-1.9, 1.9]`` per joint): each 5 s
+      member is a ``random_sine`` member or (even odds) four rest-to-rest moves between waypoints uniform in that box
+      (:class:`~llearn_torchrl.envs.RandomPointToPoint`), as for the n-link arms.
+    * ``validation_sine``: one fixed member of the ``random_sine`` family drawn with another seed (1000).
 
     Keyword overrides replace a reference's defaults (e.g. ``amplitude=0.3`` or ``goal=[1.0, 0.5]``).
     """
@@ -77,6 +82,9 @@ def arm_trajectory(name: str, *, batch_size=(), **overrides) -> Trajectory:
               "offset": (-1.3, 1.3), "ramp_time": 1.0}
     if name == "random_sine":
         return RandomMultiSine(**{**family, "batch_size": batch_size, **overrides})
+    if name == "random_mix":
+        sines = RandomMultiSine(**{**family, "batch_size": batch_size, **overrides})
+        return RandomMixture([sines, RandomPointToPoint.covering(sines)])
     if name == "validation_sine":
         return RandomMultiSine(**{**family, "batch_size": 1, "seed": 1000, **overrides}).member(0)
     raise ValueError(f"Unknown arm trajectory {name!r}: expected one of {list(ARM_TRAJECTORIES)}.")
