@@ -458,6 +458,13 @@ def render(env: str, quick: bool) -> str:
         notes.append(f"{labels[key]} (`algo={first.get('algo')}`): finished runs added with --extra-run from "
                      + ", ".join(f"`{source}`" for source in sources) + " (not run by this script).")
     runs = {k: runs[k] for k in order}
+    # which data each row was trained on: a default's training family may have changed since a cached row ran
+    trained: dict[str, list[str]] = {}
+    for key, budgets in runs.items():
+        names = sorted({r.get("train_trajectory", "?") for seeds in budgets.values() for r in seeds})
+        trained.setdefault(", ".join(f"`{n}`" for n in names), []).append(labels[key])
+    notes.append("Training references (each run's `train_trajectory`): "
+                 + "; ".join(f"{names} for {', '.join(keys)}" for names, keys in trained.items()) + ".")
     refs = list(runs["oracle"][min(runs["oracle"])][0]["test_trajectories"])
     summary = summarise(runs, refs)
     reach = {key: steps_to_oracle(rows, refs) for key, rows in summary["methods"].items() if key != "oracle"}
