@@ -294,3 +294,24 @@ def test_excitation_report_matches_the_training_run_and_sees_no_back_off_on_the_
     row = importlib.import_module("excitation").excitation("arm2dof", 0)
     assert row["steps"] == 400 and row["back_offs"] == 0 and row["first_round_kept"] > 0.9
     assert row["final_sigma_share"] == [0.15, 0.15]
+
+
+def test_validation_coverage_rescores_the_kept_controller_as_the_run_validated_it(tmp_path, monkeypatch, capsys):
+    from _cli import run_in_process
+    from omegaconf import OmegaConf
+
+    run = tmp_path / "arm2dof-a-s0"
+    result = run_in_process(run, "+env=arm2dof", "collector.total_frames=720", "collector.iterations=1",
+                            "algo.updates_per_iteration=5", "env.test_trajectories=[quintic]", "algo.ablations=[]",
+                            "logger=none", "plot=false", "progress=false", "threads=1")
+    # run_in_process writes no .hydra folder, and the script builds the task from the run's saved config
+    (run / ".hydra").mkdir()
+    OmegaConf.save({"env": {"task": {"_target_": "llearn_torchrl.envs.registry.Arm2DOFTask"}}}, run / ".hydra" / "config.yaml")
+    (tmp_path / "arm2dof-b-s0").symlink_to(run)  # the same run as the candidate: every ratio is 1
+    _script(monkeypatch, "validation_coverage", "--from", str(tmp_path), "--labels", "a", "b", "--envs", "arm2dof",
+            "--seeds", "0")
+    row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("| arm2dof | 0 |"))
+    sine_a, sine_b, sine_ratio, move_a, move_b, move_ratio = (float(c) for c in row.strip("| ").split(" | ")[2:])
+    # the run's own validation RMSE, to the printed digits: the kept controller, rebuilt, on the same reference
+    assert math.isclose(sine_a, result["validation"]["rmse"], rel_tol=1e-3) and sine_a == sine_b
+    assert sine_ratio == move_ratio == 1.0 and move_a == move_b > 0
