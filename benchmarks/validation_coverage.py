@@ -3,9 +3,10 @@
 A diagnosis, not a selection (issues 7 and 8). ``select_setting.py`` decides on ``eval.json``'s validation RMSE,
 and the joint tasks validate on ``validation_sine`` alone: one member of the sine family. This script takes the runs
 of such a selection (``DIR/{env}-{label}-s{seed}/``, each with its ``checkpoint.pt``: the model the run kept) and
-scores each kept controller, with its own final gains, on ``validation_sine`` and on ``validation_move``: one fixed
-member (seed 1000) of the point-to-point half of ``random_mix``, four rest-to-rest moves between waypoints uniform
-in the box that family fills. Neither reference is a test reference, and no figure here changes a default.
+scores each kept controller, with its own final gains, on ``validation_sine`` and on ``validation_move`` (the task's
+named references; ``validation_move`` is one fixed member, seed 1000, of the point-to-point half of ``random_mix``:
+four rest-to-rest moves between waypoints uniform in the box that family fills). Neither reference is a test
+reference, and no figure here changes a default.
 
     python benchmarks/validation_coverage.py --from DIR --labels sine mix \\
         --envs arm2dof planar3=planar:env.n_links=3 iiwa --section validation-coverage
@@ -20,17 +21,10 @@ from _report import command, machine, stamp, write_section
 from omegaconf import OmegaConf
 
 from llearn_torchrl.checkpoint import load_controller
-from llearn_torchrl.envs import RandomPointToPoint, TrajectoryStack
+from llearn_torchrl.envs import TrajectoryStack
 from llearn_torchrl.evaluation import evaluate_suite
 
-MOVE_SEED = 1000
-
-
-def validation_move(task) -> RandomPointToPoint:
-    """The fixed point-to-point member: the box and timing of ``task``'s ``random_mix`` moves, another seed."""
-    moves = task.reference("random_mix", batch_size=()).families[1]
-    return RandomPointToPoint(moves.n_dof, moves.duration, low=moves.low.tolist(), high=moves.high.tolist(),
-                              moves=moves.moves, seed=MOVE_SEED)
+REFERENCES = ("validation_sine", "validation_move")
 
 
 def score(run: Path) -> dict[str, float]:
@@ -43,8 +37,7 @@ def score(run: Path) -> dict[str, float]:
     cfg = OmegaConf.load(run / ".hydra" / "config.yaml")
     task = instantiate(cfg.env.task, _convert_="all")
     controller, _ = load_controller(run / "checkpoint.pt")
-    references = TrajectoryStack({"validation_sine": task.reference("validation_sine"),
-                                  "validation_move": validation_move(task)})
+    references = TrajectoryStack({name: task.reference(name) for name in REFERENCES})
     env = task.env(references, batch_size=2, max_tracking_error=None)
     try:
         metrics = evaluate_suite(controller.wrap_env(env), controller).metrics
@@ -79,7 +72,7 @@ def main() -> None:
     lines = [f"## What a sine-only validation cannot see: {base} and {cand} runs on a point-to-point member", "",
              f"Command: `{command()}` — {stamp()} — {machine()}.",
              "A diagnosis, not a selection: each finished run's kept controller (its own final gains) scored on "
-             f"`validation_sine` (what the runs selected on) and on `validation_move` (a fixed member, seed {MOVE_SEED}, "
+             "`validation_sine` (what the runs selected on) and on `validation_move` (a fixed member, seed 1000, "
              "of `random_mix`'s point-to-point half: four rest-to-rest moves between waypoints uniform in the box it "
              "fills). Neither is a test reference; no default is chosen from this table.", "",
              f"| env | seed | validation_sine, {base} | validation_sine, {cand} | ratio | validation_move, {base} | "

@@ -19,6 +19,7 @@ from llearn_torchrl.envs import (
     Arm2DOFEnv,
     ChirpTrajectory,
     MultiSineTrajectory,
+    PointToPointTrajectory,
     QuinticTrajectory,
     RandomMixture,
     RandomMultiSine,
@@ -84,7 +85,7 @@ __all__ = [
     "AttitudeRegressor", "PlanarArmRegressor", "RigidBodyModel", "fit_inertial_parameters",  # issue 9: sysid/adaptive
     "AnnealedGaussianNoise", "Arm2DOFEnv", "ChirpTrajectory", "ControllerStep", "DeLaN", "DeLaNLoss",
     "InverseDynamicsMLP", "LLearningTrainer", "LagrangianSystem", "LyapunovController", "ModelFree",
-    "MultiSineTrajectory", "QuinticTrajectory", "RandomMixture", "RandomMultiSine",
+    "MultiSineTrajectory", "PointToPointTrajectory", "QuinticTrajectory", "RandomMixture", "RandomMultiSine",
     "RandomPointToPoint", "RigidBodyTrackingEnv", "RobotDataset",
     "SineTrajectory", "SmoothStart", "SplineTrajectory", "StepTrajectory", "SuiteResult", "TrackingEnvBase", "TrackingTask",
     "Trajectory", "TrajectoryStack", "TwoLinkArm", "dataset_from_rollout", "estimate_derivatives", "estimate_scales",

@@ -14,6 +14,7 @@ from llearn_torchrl.envs.tracking import TrackingEnvBase
 from llearn_torchrl.envs.trajectories import (
     ChirpTrajectory,
     MultiSineTrajectory,
+    PointToPointTrajectory,
     QuinticTrajectory,
     RandomMixture,
     RandomMultiSine,
@@ -33,7 +34,7 @@ __all__ = [
     "ARM_TRAJECTORIES", "Arm2DOFEnv", "arm_trajectory", "LagrangianSystem", "RigidBodyTrackingEnv", "TwoLinkArm",
     "TrackingEnvBase", "TrackingGymEnv", "TrackingTask", "register_envs", "QuinticTrajectory", "SineTrajectory",
     "StepTrajectory", "Trajectory",
-    "ChirpTrajectory", "MultiSineTrajectory", "RandomMixture", "RandomMultiSine",
+    "ChirpTrajectory", "MultiSineTrajectory", "PointToPointTrajectory", "RandomMixture", "RandomMultiSine",
     "RandomPointToPoint", "SmoothStart", "SplineTrajectory", "TrajectoryStack",
     "random_spline",
 ]

@@ -21,6 +21,7 @@ from llearn_torchrl.envs.trajectories import (
 
 ARM_TRAJECTORIES = (
     "sine", "quintic", "chirp", "spline", "lissajous", "fast_sine", "random_sine", "random_mix", "validation_sine",
+    "validation_move",
 )
 #: The split protocol's references (``configs/env/arm2dof.yaml``): the training family, the validation reference
 #: (a fixed draw of another seed of that family) and the scored suite: the paper's two plus four families of which
@@ -57,6 +58,8 @@ def arm_trajectory(name: str, *, batch_size=(), **overrides) -> Trajectory:
       member is a ``random_sine`` member or (even odds) four rest-to-rest moves between waypoints uniform in that box
       (:class:`~llearn_torchrl.envs.RandomPointToPoint`), as for the n-link arms.
     * ``validation_sine``: one fixed member of the ``random_sine`` family drawn with another seed (1000).
+    * ``validation_move``: one fixed member of ``random_mix``'s point-to-point half, drawn with seed 1000: four
+      rest-to-rest moves between waypoints in that box.
 
     Keyword overrides replace a reference's defaults (e.g. ``amplitude=0.3`` or ``goal=[1.0, 0.5]``).
     """
@@ -87,6 +90,8 @@ def arm_trajectory(name: str, *, batch_size=(), **overrides) -> Trajectory:
         return RandomMixture([sines, RandomPointToPoint.covering(sines)])
     if name == "validation_sine":
         return RandomMultiSine(**{**family, "batch_size": 1, "seed": 1000, **overrides}).member(0)
+    if name == "validation_move":
+        return RandomPointToPoint.covering(RandomMultiSine(**{**family, "batch_size": 1, **overrides}), seed=1000).member(0)
     raise ValueError(f"Unknown arm trajectory {name!r}: expected one of {list(ARM_TRAJECTORIES)}.")
 
 

@@ -77,7 +77,8 @@ class CrazyflieTask(_OptionsTask):
 
 
 # -------------------------------------------------------------------------------------------- n-link arms
-JOINT_SUITE = ("sine", "chirp", "spline", "lissajous", "fast_sine", "random_sine", "random_mix", "validation_sine")
+JOINT_SUITE = ("sine", "chirp", "spline", "lissajous", "fast_sine", "random_sine", "random_mix", "validation_sine",
+               "validation_move")
 JOINT_PROTOCOL = {"train": "random_sine", "validation": ["validation_sine"],
                   "test": ["sine", "chirp", "spline", "lissajous", "fast_sine"]}
 
@@ -93,6 +94,7 @@ def joint_reference(name: str, nominal, *, amplitude: float, offset: float, freq
     * ``fast_sine``: ``0.6 * amplitude`` at 2 to 3 rad/s, 10 s.
     * ``random_sine``: a training family, 5 s members of three sines per joint within ``frequency``, excursions
       up to ``amplitude`` about offsets within ``nominal +- offset``; ``validation_sine``: one fixed member (seed 1000).
+    * ``validation_move``: one fixed member (seed 1000) of ``random_mix``'s point-to-point half.
     * ``random_mix``: the training family that fills the box ``random_sine`` reaches, ``nominal +- (offset +
       amplitude)``: each 5 s member is a ``random_sine`` member or (even odds) four rest-to-rest moves between
       waypoints uniform in that box (:class:`~llearn_torchrl.envs.trajectories.RandomPointToPoint`): the waypoints
@@ -132,6 +134,8 @@ def joint_reference(name: str, nominal, *, amplitude: float, offset: float, freq
         return RandomMixture([sines, RandomPointToPoint.covering(sines)])
     if name == "validation_sine":
         return RandomMultiSine(**family, batch_size=1, seed=1000).member(0)
+    if name == "validation_move":
+        return RandomPointToPoint.covering(RandomMultiSine(**family, batch_size=1), seed=1000).member(0)
     raise ValueError(f"Unknown joint reference {name!r}: expected one of {list(JOINT_SUITE)}.")
 
 

@@ -483,7 +483,49 @@ class RandomMultiSine(Trajectory):
         return SmoothStart(curve, self.ramp_time) if self.ramp_time > 0 else curve
 
 
-class RandomPointToPoint(Trajectory):
+class PointToPointTrajectory(Trajectory):
+    r"""Rest-to-rest minimum-jerk moves through fixed waypoints, one move per ``duration / moves`` seconds.
+
+    :math:`q_d = p_k + (p_{k+1} - p_k)\,s(x)`, :math:`s(x) = 10x^3 - 15x^4 + 6x^5`, :math:`x = (t - kT)/T`; at rest
+    at every waypoint, holding the last. A member of :class:`RandomPointToPoint` (``member``) is one.
+
+    Args:
+        waypoints: ``[*batch, moves + 1, n]`` positions (a single reference: ``[moves + 1, n]``).
+        duration: seconds for all the moves.
+
+    Examples:
+        >>> import torch
+        >>> ref = PointToPointTrajectory([[0.0, 0.0], [1.0, -1.0], [0.5, 0.5]], duration=2.0)
+        >>> q, qd, _ = ref(torch.tensor([1.0]))
+        >>> q.tolist(), qd.abs().max().item()  # at the second waypoint, at rest
+        ([1.0, -1.0], 0.0)
+    """
+
+    def __init__(self, waypoints, duration: float) -> None:
+        self.waypoints = torch.as_tensor(waypoints, dtype=F64)
+        if self.waypoints.dim() < 2 or self.waypoints.shape[-2] < 2:
+            raise ValueError(f"PointToPointTrajectory: expected waypoints [..., moves + 1 >= 2, n], got "
+                             f"{tuple(self.waypoints.shape)}.")
+        self.n_dof, self.moves = self.waypoints.shape[-1], self.waypoints.shape[-2] - 1
+        self.duration = _positive_duration(type(self).__name__, duration)
+        self.batch_shape = self.waypoints.shape[:-2]
+
+    def evaluate(self, t):
+        period = self.duration / self.moves
+        k = (t / period).floor().clamp(0, self.moves - 1)  # [..., *B, 1]: the move under way (the last one holds)
+        x = (t / period - k).clamp(0.0, 1.0)
+        # the waypoints broadcast over t's leading dims (a time axis in front of the batch, for a reference table)
+        points = self.waypoints.expand(*t.shape[:-1], self.moves + 1, self.n_dof)
+        index = k.long().unsqueeze(-1).expand(*t.shape[:-1], 1, self.n_dof)
+        start = points.gather(-2, index).squeeze(-2)
+        delta = points.gather(-2, index + 1).squeeze(-2) - start
+        s = x**3 * (10 - 15 * x + 6 * x**2)
+        ds = 30 * x**2 * (1 - x) ** 2 / period
+        dds = 60 * x * (1 - x) * (1 - 2 * x) / period**2
+        return start + delta * s, delta * ds, delta * dds
+
+
+class RandomPointToPoint(PointToPointTrajectory):
     r"""A family of random point-to-point references: rest-to-rest moves between waypoints drawn uniformly in a box.
 
     Each member starts at a random waypoint :math:`p_0` and makes ``moves`` minimum-jerk moves of equal length,
@@ -537,19 +579,10 @@ class RandomPointToPoint(Trajectory):
             u = torch.rand((m, self.moves + 1, self.n_dof), generator=generator, dtype=F64)
             self.waypoints[mask] = self.low + (self.high - self.low) * u
 
-    def evaluate(self, t):
-        period = self.duration / self.moves
-        k = (t / period).floor().clamp(0, self.moves - 1)  # [..., *B, 1]: the move under way (the last one holds)
-        x = (t / period - k).clamp(0.0, 1.0)
-        # the waypoints broadcast over t's leading dims (a time axis in front of the batch, for a reference table)
-        points = self.waypoints.expand(*t.shape[:-1], self.moves + 1, self.n_dof)
-        index = k.long().unsqueeze(-1).expand(*t.shape[:-1], 1, self.n_dof)
-        start = points.gather(-2, index).squeeze(-2)
-        delta = points.gather(-2, index + 1).squeeze(-2) - start
-        s = x**3 * (10 - 15 * x + 6 * x**2)
-        ds = 30 * x**2 * (1 - x) ** 2 / period
-        dds = 60 * x * (1 - x) * (1 - 2 * x) / period**2
-        return start + delta * s, delta * ds, delta * dds
+    def member(self, index: int) -> PointToPointTrajectory:
+        """A copy of the current member ``index`` (of the flattened batch) as a single, fixed reference."""
+        return PointToPointTrajectory(self.waypoints.reshape(-1, self.moves + 1, self.n_dof)[index].clone(),
+                                      self.duration)
 
 
 class RandomMixture(Trajectory):
@@ -667,6 +700,7 @@ def make_trajectory(name: str, **kwargs) -> Trajectory:
 
 
 __all__ = [
-    "ChirpTrajectory", "MultiSineTrajectory", "QuinticTrajectory", "RandomMultiSine", "SineTrajectory", "SmoothStart",
+    "ChirpTrajectory", "MultiSineTrajectory", "PointToPointTrajectory", "QuinticTrajectory", "RandomMultiSine",
+    "SineTrajectory", "SmoothStart",
     "SplineTrajectory", "StepTrajectory", "Trajectory", "TrajectoryStack", "make_trajectory", "random_spline",
 ]
