@@ -231,6 +231,12 @@ def test_point_to_point_family_is_differentiated_exactly_fills_its_box_and_mixes
     torch.testing.assert_close((qd[2:] - qd[:-2]) / (2 * dt), qdd[1:-1], atol=6e-2, rtol=0)  # jerk jumps at a waypoint
     assert qd[[0, 240, 480]].abs().max() < 1e-12  # at rest at each waypoint
     torch.testing.assert_close(q[0], moves.waypoints[:, 0])
+    member = moves.member(7)  # a fixed copy: the family's member 7 now, and still after the family redraws
+    torch.testing.assert_close(member(t[:, :1])[0][:, 0], q[:, 7])
+    moves.resample(torch.ones(64, dtype=torch.bool), torch.Generator().manual_seed(5))
+    torch.testing.assert_close(member(t[:, :1])[0][:, 0], q[:, 7])
+    assert not torch.equal(moves(t)[0][:, 7], q[:, 7])
+    q, qd, qdd = moves(t)
     # the corners of the box: every coordinate beyond 0.8 in magnitude; a sine family over the same reach rarely is
     sines = RandomMultiSine(3, 5.0, amplitude=0.5, offset=(-0.8, 0.8), frequency=(0.3, 3.0), batch_size=64, seed=1)
     corner = lambda x: (x.abs() > 0.8).all(-1).double().mean().item()  # noqa: E731
