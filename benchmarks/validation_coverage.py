@@ -14,6 +14,7 @@ reference, and no figure here changes a default.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 from pathlib import Path
 
@@ -29,7 +30,7 @@ REFERENCES = ("validation_sine", "validation_move")
 
 def score(run: Path) -> dict[str, float]:
     """RMSE of the run's kept controller on ``validation_sine`` and ``validation_move`` (its own task, built from
-    the run's saved config as the run built it)."""
+    the run's saved config as the run built it), and the run's own validation suite (``selected_on``)."""
     from hydra.utils import instantiate
 
     if not (run / "checkpoint.pt").exists():
@@ -43,7 +44,8 @@ def score(run: Path) -> dict[str, float]:
         metrics = evaluate_suite(controller.wrap_env(env), controller).metrics
     finally:
         env.close()
-    return {name: float(metrics[name]["rmse"]) for name in references.names}
+    selected_on = json.loads((run / "eval.json").read_text())["validation_trajectory"]
+    return {**{name: float(metrics[name]["rmse"]) for name in references.names}, "selected_on": selected_on}
 
 
 def main() -> None:
@@ -56,11 +58,12 @@ def main() -> None:
     parser.add_argument("--write", action="store_true")
     args = parser.parse_args()
     base, cand = args.labels
-    rows, ratios = [], {}
+    rows, ratios, suites = [], {}, set()
     for spec in args.envs:
         env = spec.partition("=")[0]
         for seed in args.seeds:
             a, b = (score(args.source / f"{env}-{label}-s{seed}") for label in args.labels)
+            suites |= {tuple(a.pop("selected_on")), tuple(b.pop("selected_on"))}
             r = {k: b[k] / a[k] for k in a}
             for k, v in r.items():
                 ratios.setdefault((env, k), []).append(v)
@@ -69,10 +72,12 @@ def main() -> None:
                         f"{r['validation_move']:.3f} |")
     geo = {key: math.exp(sum(map(math.log, xs)) / len(xs)) for key, xs in ratios.items()}
     envs = list(dict.fromkeys(env for env, _ in geo))
-    lines = [f"## What a sine-only validation cannot see: {base} and {cand} runs on a point-to-point member", "",
+    selected = " or ".join(f"`{list(suite)}`" for suite in sorted(suites))
+    lines = [f"## Validation references, one by one: {base} and {cand} runs selected on {selected}", "",
              f"Command: `{command()}` — {stamp()} — {machine()}.",
              "A diagnosis, not a selection: each finished run's kept controller (its own final gains) scored on "
-             "`validation_sine` (what the runs selected on) and on `validation_move` (a fixed member, seed 1000, "
+             f"`validation_sine` and on `validation_move` one by one (the runs selected on {selected}; "
+             "`validation_move` is a fixed member, seed 1000, "
              "of `random_mix`'s point-to-point half: four rest-to-rest moves between waypoints uniform in the box it "
              "fills). Neither is a test reference; no default is chosen from this table.", "",
              f"| env | seed | validation_sine, {base} | validation_sine, {cand} | ratio | validation_move, {base} | "
