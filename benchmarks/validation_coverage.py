@@ -1,7 +1,8 @@
-"""What a sine-only validation suite cannot see: finished runs scored on a point-to-point validation member.
+"""Validation references one by one: a selection's finished runs scored on a sine and on a point-to-point member.
 
 A diagnosis, not a selection (issues 7 and 8). ``select_setting.py`` decides on ``eval.json``'s validation RMSE,
-and the joint tasks validate on ``validation_sine`` alone: one member of the sine family. This script takes the runs
+the mean over the run's validation suite (by default the joint tasks' is ``validation_sine`` alone: one member of
+the sine family, which cannot show how the workspace is covered). This script takes the runs
 of such a selection (``DIR/{env}-{label}-s{seed}/``, each with its ``checkpoint.pt``: the model the run kept) and
 scores each kept controller, with its own final gains, on ``validation_sine`` and on ``validation_move`` (the task's
 named references; ``validation_move`` is one fixed member, seed 1000, of the point-to-point half of ``random_mix``:
