@@ -137,8 +137,32 @@ def _slim(result: dict) -> dict:
     """The eval.json fields the tables read (small enough to commit): no gains matrices or scales; the ablations' test
     scores (the ablation rows) are kept."""
     keep = ("env", "algo", "seed", "samples", "test", "test_trajectories", "train_trajectory", "validation_trajectory",
-            "train_time_s", "wall_s", "world_model", "identification_steps", "validation_steps", "ablations")
+            "train_time_s", "wall_s", "world_model", "identification_steps", "validation_steps", "validation_fitted",
+            "ablations")
     return {k: result[k] for k in keep if k in result}
+
+
+#: the methods that fit a model on the plant steps they collect; the others choose among fixed candidates (or, the RL
+#: rows, never put a validation step in their replay buffer)
+_FITTING = ("llearn", "mppi")
+
+
+def validation_fitted(run: dict) -> bool:
+    """Whether a run fitted on its validation rollouts: its ``validation_fitted``; runs cached before that key existed
+    (``algo.store_validation``) always did when their method fits a model."""
+    return bool(run.get("validation_fitted", run.get("algo") in _FITTING))
+
+
+def validation_note(runs: dict, labels: dict) -> str:
+    """One generated line: which rows fitted their models on the validation rollouts (the validation references
+    then are training references too) and which held them out."""
+    fitted, held = [], []
+    for key, budgets in runs.items():
+        flags = {validation_fitted(r) for seeds in budgets.values() for r in seeds}
+        (fitted if True in flags else held).append(labels[key] + (" (some of its runs)" if len(flags) > 1 else ""))
+    return ("Validation rollouts (counted by every row): fitted on, so also training data, by "
+            + (", ".join(fitted) if fitted else "no row") + "; held out of any fit by "
+            + (", ".join(held) if held else "no row") + ".")
 
 
 def run_sweep(env: str, seeds: list[int], methods: list[Method], *, rerun: bool, quick: bool) -> None:
@@ -465,6 +489,7 @@ def render(env: str, quick: bool) -> str:
         trained.setdefault(", ".join(f"`{n}`" for n in names), []).append(labels[key])
     notes.append("Training references (each run's `train_trajectory`): "
                  + "; ".join(f"{names} for {', '.join(keys)}" for names, keys in trained.items()) + ".")
+    notes.append(validation_note(runs, labels))
     refs = list(runs["oracle"][min(runs["oracle"])][0]["test_trajectories"])
     summary = summarise(runs, refs)
     reach = {key: steps_to_oracle(rows, refs) for key, rows in summary["methods"].items() if key != "oracle"}

@@ -40,6 +40,15 @@ def gap_closed(method: float, modelfree: float, oracle: float) -> float:
     return (math.log(modelfree) - math.log(method)) / denominator if denominator != 0 else math.nan
 
 
+def _validation_data(runs: list[dict]) -> str:
+    """Whether the runs fitted on their validation rollouts (``algo.store_validation``; runs made before that option
+    existed always did)."""
+    fitted = {r.get("validation_fitted", True) for r in runs}
+    if len(fitted) > 1:
+        return "their rollouts held out of the fit in some runs and fitted on in others"
+    return "its rollouts fitted on too" if fitted.pop() else "its rollouts counted but held out of the fit"
+
+
 def _median(values: list[float]) -> float:
     finite = [v for v in values if math.isfinite(v)]
     return statistics.median(finite) if len(finite) == len(values) else math.inf
@@ -73,8 +82,8 @@ def main() -> None:
         f"Seeds {args.seeds}; budget {first['samples']} plant steps per run, every one counted: "
         f"{first['identification_steps']} identification, {first['collected']} collected, "
         f"{first['validation_steps']} in validation rollouts. Trained on `{first['train_trajectory']}`, selected on "
-        f"{first['validation_trajectory']}, scored on the test references below, none of which training or selection "
-        "saw. Every row uses L-Learning's own final gains (from its learned model), so rows differ only in the model. "
+        f"{first['validation_trajectory']} ({_validation_data(runs)}), scored on the test references below, none of "
+        "which training or selection saw. Every row uses L-Learning's own final gains (from its learned model), so rows differ only in the model. "
         f"Wall time per run (all rows): {mean_std([r['wall_s'] for r in runs])} s.", "",
         "Per test reference: RMSE / ITAE (mean ± std over seeds); ratio = the method's median over the oracle's; gap "
         "closed = (log RMSE_mf - log RMSE) / (log RMSE_mf - log RMSE_oracle), on the medians. A reference "

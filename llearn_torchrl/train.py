@@ -401,7 +401,8 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
         controller=controller, validation_env=controller.wrap_env(validation_env),
         updates_per_iteration=per_round, e_min=algo.e_min, grad_clip=algo.optim.grad_clip,
         logger=logger, progress=cfg.progress, noise=noise, on_iteration=_checkpointer(cfg, out_dir),
-        select_by=algo.select_by, store_validation=not paper, gain_rule=rule, identification=excitation,
+        select_by=algo.select_by, store_validation=not paper and bool(algo.get("store_validation", False)),
+        gain_rule=rule, identification=excitation,
         calibrate=bool(identification) and auto_inertia,
         transition_sink=None if recorder is None else lambda data: recorder.add(data.cpu()), noise_rule=noise_rule,
         fit_tolerance=None if paper else algo.get("fit_tolerance"),
@@ -553,7 +554,8 @@ def _save_rollout(result, names, out_dir: Path) -> None:
                out_dir / "rollouts.pt")
 
 
-_SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "iterations", "iteration", "updates", "collected",
+_SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "validation_fitted", "iterations", "iteration",
+                 "updates", "collected",
                  "validation_steps", "identification_steps", "selected_iteration", "excitation_sigma",
                  "extra_update_chunks",
                  # algo=sysid / adaptive (llearn_torchrl/baselines): the fit and the adaptation rate chosen

@@ -172,8 +172,24 @@ def test_diverging_episodes_are_dropped_counted_and_training_goes_on():
     assert summary["diverged_transitions"] > 0
     assert summary["collected"] == 192 and summary["validation_steps"] > 0
     assert summary["samples"] == 192 + summary["validation_steps"]  # the validation rollouts are plant steps too
-    # every plant step is either stored (collection and validation alike) or dropped and counted
-    assert summary["transitions_stored"] + summary["diverged_transitions"] == summary["samples"]
+    # every collected step is either stored or dropped and counted; the validation rollouts stay held out
+    assert summary["transitions_stored"] + summary["diverged_transitions"] == summary["collected"]
+    assert summary["validation_fitted"] is False
+
+
+def test_validation_rollouts_join_the_fit_only_when_asked():
+    """``store_validation=True`` adds each validation rollout to the replay buffer (still counted either way)."""
+    counts = {}
+    for store in (False, True):
+        torch.manual_seed(0)
+        env = Arm2DOFEnv("quintic", batch_size=8)
+        trainer = _trainer(env, DeLaN(2, hidden_sizes=(8,)), updates_per_iteration=1, sigma=1.0, store_validation=store)
+        summary = trainer.train()
+        assert summary["validation_fitted"] is store and summary["diverged_transitions"] == 0
+        counts[store] = (summary["transitions_stored"], summary["samples"], summary["validation_steps"])
+    (held_out, samples, validation), (fitted, samples_fitted, _) = counts[False], counts[True]
+    assert samples == samples_fitted == 192 + validation and validation == 2 * 48
+    assert held_out == 192 and fitted == 192 + validation
 
 
 def test_nan_loss_stops_training_and_keeps_the_last_good_state():

@@ -48,7 +48,7 @@ def test_killed_run_resumes_with_exact_sample_count(tmp_path, sig, monkeypatch):
     assert 1 <= killed_at < 3 and validated == list(range(killed_at + 1, 4)), (killed_at, validated)
     result = json.loads((tmp_path / "eval.json").read_text())
     assert result["samples"] == 1200 and result["collected"] == 432 and result["validation_steps"] == 720
-    assert result["transitions_stored"] + result["diverged_transitions"] == 1200
+    assert result["transitions_stored"] + result["diverged_transitions"] == 1200 - 720  # validation held out
     assert result["iterations"] == 3
 
 

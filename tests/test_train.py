@@ -46,7 +46,9 @@ def test_tiny_llearn_run_writes_outputs_and_checkpoint_reloads(tmp_path):
     # every plant step is counted, validation rollouts included, and the budget is spent exactly
     assert result["identification_steps"] == 48 and result["collected"] == 672 and result["validation_steps"] == 480
     assert result["samples"] == 1200
-    assert result["transitions_stored"] + result["diverged_transitions"] == 1200
+    # the validation rollouts are counted but held out of the fit (algo.store_validation)
+    assert result["transitions_stored"] + result["diverged_transitions"] == 1200 - 480
+    assert result["validation_fitted"] is False
     assert set(result["test"]) == {"quintic", "spline"} and result["rmse"] == result["test"]["quintic"]["rmse"]
     assert set(result["ablations"]) == {"oracle", "modelfree", "untrained", "mlp"}
     assert all(set(rows) == {"quintic", "spline"} for rows in result["ablations"].values())

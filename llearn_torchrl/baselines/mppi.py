@@ -9,7 +9,8 @@ updates, only the model differs. The loop:
    rule sizes the planner's feedback prior (eq. 19 with no model, with its integral; never the true model);
 2. ``iterations`` times: collect on the training reference with the current policy plus Gaussian noise (the first
    time the prior alone, then the planner on the model so far), fit the model on all the data, score the planner on
-   the validation references (those steps count and join the data); the model of the best validation RMSE is kept.
+   the validation references (those steps count; with ``store_validation`` they join the data, by default they stay
+   held out); the model of the best validation RMSE is kept.
 
 Every plant step (identification, collection, validation) counts in ``samples``.
 """
@@ -80,13 +81,14 @@ def build_mppi(*, task: TrackingTask, roles: dict, env: TrackingEnvBase, total_f
                iterations: int = 2, num_envs: int = 8, identification_fraction: float = 0.04,
                noise_fraction: float = 0.05, collection_max_tracking_error: float | None = 1.0,
                model: dict | None = None, optim: dict | None = None, updates_per_iteration: int = 500,
-               batch_size: int = 512, planner: dict | None = None):
+               batch_size: int = 512, planner: dict | None = None, store_validation: bool = False):
     """Learn a world model within ``total_frames`` plant steps and return ``(MPPIPolicy, summary)`` (see the module).
 
     ``model``: the DeLaN's (:func:`~llearn_torchrl.trainers.make_model`) or the MLP's ``hidden_sizes`` and
     ``activation``; ``optim``: ``lr``, ``warmup_updates``, ``final_lr_fraction`` (the same for both models);
     ``planner``: ``horizon``, ``optim_steps``, ``num_candidates``, ``top_k``, ``temperature``, ``integrator``,
-    ``substeps``, ``weights`` and ``action_scale_fraction`` (force per unit action, as a share of the limits).
+    ``substeps``, ``weights`` and ``action_scale_fraction`` (force per unit action, as a share of the limits);
+    ``store_validation``: fit on the validation rollouts too (they are counted either way).
     """
     if world_model not in WORLD_MODELS:
         raise ValueError(f"algo.build.world_model: expected one of {list(WORLD_MODELS)}, got {world_model!r}.")
@@ -161,8 +163,9 @@ def build_mppi(*, task: TrackingTask, roles: dict, env: TrackingEnvBase, total_f
         behaviour = MPPIPolicy(world, **settings)
         result = evaluate_suite(validation_env, behaviour, names=roles["validation"])
         samples += result.plant_steps
-        valid = result.transitions().select(*_KEYS)
-        data = cat([data, valid[~valid["next", "terminated"].reshape(-1)]])
+        if store_validation:
+            valid = result.transitions().select(*_KEYS)
+            data = cat([data, valid[~valid["next", "terminated"].reshape(-1)]])
         rmse = result.mean("rmse")
         history.append({"iteration": k + 1, "validation_rmse": rmse, "loss": float(value.detach()), "samples": samples})
         if logger is not None:
@@ -175,7 +178,7 @@ def build_mppi(*, task: TrackingTask, roles: dict, env: TrackingEnvBase, total_f
     summary = {"samples": samples, "identification_steps": identification, "collected": iterations * per_batch,
                "validation_steps": iterations * validation, "iterations": iterations, "updates": updates,
                "selected_iteration": best[2], "train_time_s": time.perf_counter() - started, "scales": scales,
-               "world_model": world_model, "world_model_parameters": sum(p.numel() for p in net.parameters()),
+               "validation_fitted": bool(store_validation), "world_model": world_model, "world_model_parameters": sum(p.numel() for p in net.parameters()),
                "prior_gains": gains, "history": history}
     if out_dir is not None:  # the learning history (validation RMSE per iteration) beside eval.json
         (Path(out_dir) / "mppi.json").write_text(json.dumps({k: summary[k] for k in (

@@ -59,8 +59,9 @@ class LLearningTrainer:
     (model, gains) so far by ``select_by`` is kept; training stops early once the validation RMSE is below
     ``e_min`` (line 15).
 
-    The validation rollouts are plant steps: they count in ``samples`` and, with ``store_validation``, their
-    transitions go into the replay buffer like any others. Whatever is passed as ``validation_env`` is used for
+    The validation rollouts are plant steps: they count in ``samples``. By default their transitions stay out of the
+    replay buffer (Algorithm 1 does not add the ``E_k`` test's rollout to ``M``), so the model is chosen on
+    references it was not fitted on; ``store_validation=True`` fits on them too. Whatever is passed as ``validation_env`` is used for
     model selection, so it must not be the reference you score on.
 
     Args:
@@ -83,7 +84,7 @@ class LLearningTrainer:
         lr_scheduler: stepped after every gradient step (e.g. :func:`~llearn_torchrl.trainers.make_lr_scheduler`).
         select_by: ``"rmse"`` or ``"itae"`` (mean over the validation references; lower is better) or ``"last"``
             (keep the final model).
-        store_validation: put the validation transitions into the replay buffer.
+        store_validation: also put the validation transitions into the replay buffer (``summary["validation_fitted"]``).
         gain_rule: ``gain_rule(model) -> {"Lambda", "H", "A"}`` (e.g. :func:`~llearn_torchrl.modules.lyapunov_gains`
             with the control period and the configurations to size them at bound), applied to the controller after
             every update round.
@@ -143,7 +144,7 @@ class LLearningTrainer:
         noise: torch.nn.Module | None = None,
         lr_scheduler: torch.optim.lr_scheduler.LRScheduler | None = None,
         select_by: str = "rmse",
-        store_validation: bool = True,
+        store_validation: bool = False,
         gain_rule: Callable[[torch.nn.Module], dict] | None = None,
         identification: Callable[[], TensorDictBase] | None = None,
         calibrate: bool = False,
@@ -417,7 +418,8 @@ class LLearningTrainer:
         return {
             **self.best, "samples": self.samples, "collected": self.collected, "validation_steps": self.validation_steps,
             "identification_steps": self.identification_steps, "diverged_transitions": self.diverged_transitions,
-            "transitions_stored": len(self.replay_buffer), "iterations": self.iteration, "updates": self.updates,
+            "transitions_stored": len(self.replay_buffer), "validation_fitted": self.store_validation,
+            "iterations": self.iteration, "updates": self.updates,
             "extra_update_chunks": self.extra_update_chunks, "selected_iteration": self.best["iteration"],
             "train_time_s": times.get("collect", 0.0) + times.get("train", 0.0),
             "time_collect_s": times.get("collect", 0.0), "time_update_s": times.get("train", 0.0),

@@ -28,6 +28,9 @@ max_update_chunks: 4     # above it, up to this many chunks of updates_per_itera
                          # (docs/results.md, fit-tolerance-selection)
 e_min: 0.0               # E_min of Algorithm 1: stop once the validation RMSE is below it (0 = never)
 select_by: rmse          # the model kept: best validation rmse | itae (mean over the validation references) | last
+store_validation: false  # fit on the validation rollouts too (counted either way). false: the validation references
+                         # stay held out, as in Algorithm 1, where the E_k test's rollout is not added to M; true fits
+                         # on them, and the model kept is then chosen on references it was trained on
 gains:                   # protocol=split, controller.Lambda/H null: the gain rule (llearn_torchrl/modules/gains.py),
   lambda_rate: 0.5       # re-derived from the learned model after every update round. Lambda = lambda_rate / dt
   sliding_rate: 0.5      # H = h mean(D-hat), h such that the fastest sliding mode's rate is sliding_rate / dt

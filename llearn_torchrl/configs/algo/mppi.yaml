@@ -17,6 +17,7 @@ build:
   collection_max_tracking_error: 1.0  # a collection episode restarts beyond this error (rad); null = no bound
   updates_per_iteration: 1000
   batch_size: 512
+  store_validation: false  # fit on the validation rollouts too (counted either way), as algo.store_validation
   model:                 # the DeLaN's (make_model) or the MLP's settings
     hidden_sizes: [64, 64]
     activation: tanh
