@@ -83,7 +83,8 @@ def main() -> None:
         f"{first['identification_steps']} identification, {first['collected']} collected, "
         f"{first['validation_steps']} in validation rollouts. Trained on `{first['train_trajectory']}`, selected on "
         f"{first['validation_trajectory']} ({_validation_data(runs)}), scored on the test references below, none of "
-        "which training or selection saw. Every row uses L-Learning's own final gains (from its learned model), so rows differ only in the model. "
+        "which training or selection saw. Every row uses L-Learning's own final gains (from its learned model), so rows "
+        "differ only in the model. "
         f"Wall time per run (all rows): {mean_std([r['wall_s'] for r in runs])} s.", "",
         "Per test reference: RMSE / ITAE (mean ± std over seeds); ratio = the method's median over the oracle's; gap "
         "closed = (log RMSE_mf - log RMSE) / (log RMSE_mf - log RMSE_oracle), on the medians. A reference "

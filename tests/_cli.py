@@ -12,6 +12,9 @@ import llearn_torchrl
 from llearn_torchrl.train import execute
 
 CONFIGS = str(Path(llearn_torchrl.__file__).parent / "configs")
+#: the tiny-budget runs validate on one reference: the default pair of the joint-space plants (a sine and a move,
+#: 480 steps a round) would take most of their budget
+ONE_VALIDATION = "env.validation_trajectory=[validation_sine]"
 
 
 def compose_config(*overrides):

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from _cli import run_in_process
+from _cli import ONE_VALIDATION, run_in_process
 
 from llearn_torchrl.baselines import PIDPolicy, evaluate_pid, load_baseline, make_pid, pid_costs, train_pid, tune_pid
 from llearn_torchrl.envs import Arm2DOFEnv, arm_trajectory
@@ -228,7 +228,7 @@ def test_interrupted_sb3_run_keeps_its_progress_log(tmp_path):
 
 
 # ---- levelled RL (issue 9): the split protocol through algo.build, residual SAC, the sweep config
-LEVEL_TINY = ["collector.total_frames=400", "algo.frames_per_batch=48", "algo.init_random_frames=48",
+LEVEL_TINY = [ONE_VALIDATION, "collector.total_frames=400", "algo.frames_per_batch=48", "algo.init_random_frames=48",
               "algo.batch_size=32", "algo.hidden_sizes=[16]", "env.num_envs=2", "algo.build.validations=1",
               "env.test_trajectories=[quintic]", "progress=false", "plot=false", "threads=1", "logger=none"]
 

@@ -241,9 +241,9 @@ def test_runs_table_reads_the_ratios_marks_and_overrides_off_eval_json(tmp_path,
 
 
 def test_data_diagnosis_reads_a_runs_log_against_the_true_model(tmp_path, monkeypatch, capsys):
-    from _cli import run_in_process
+    from _cli import ONE_VALIDATION, run_in_process
 
-    run_in_process(tmp_path / "run", "+env=arm2dof", "collector.total_frames=480", "collector.iterations=1",
+    run_in_process(tmp_path / "run", "+env=arm2dof", ONE_VALIDATION, "collector.total_frames=480", "collector.iterations=1",
                    "algo.updates_per_iteration=5", "env.test_trajectories=[quintic]", "algo.ablations=[oracle]",
                    "save_dataset=true", "logger=none", "plot=false", "progress=false", "threads=1")
     _script(monkeypatch, "data_diagnosis", str(tmp_path / "run"))
@@ -297,11 +297,11 @@ def test_excitation_report_matches_the_training_run_and_sees_no_back_off_on_the_
 
 
 def test_validation_coverage_rescores_the_kept_controller_as_the_run_validated_it(tmp_path, monkeypatch, capsys):
-    from _cli import run_in_process
+    from _cli import ONE_VALIDATION, run_in_process
     from omegaconf import OmegaConf
 
     run = tmp_path / "arm2dof-a-s0"
-    result = run_in_process(run, "+env=arm2dof", "collector.total_frames=720", "collector.iterations=1",
+    result = run_in_process(run, "+env=arm2dof", ONE_VALIDATION, "collector.total_frames=720", "collector.iterations=1",
                             "algo.updates_per_iteration=5", "env.test_trajectories=[quintic]", "algo.ablations=[]",
                             "logger=none", "plot=false", "progress=false", "threads=1")
     # run_in_process writes no .hydra folder, and the script builds the task from the run's saved config

@@ -9,15 +9,15 @@ from pathlib import Path
 
 import pytest
 import torch
-from _cli import run_in_process
+from _cli import ONE_VALIDATION, run_in_process
 
 from llearn_torchrl import LLearningTrainer
 
 ROOT = Path(__file__).resolve().parents[1]
-# 48 identification + 3 x 144 collected + 3 x 240 validation = 1200 plant steps (the split protocol)
-ARGS = ["+env=arm2dof", "env.test_trajectories=[quintic]", "collector.total_frames=1200", "collector.iterations=3",
-        "algo.updates_per_iteration=20", "algo.ablations=[]", "logger=none", "progress=false", "plot=false",
-        "env.num_envs=8"]
+# 48 identification + 3 x 144 collected + 3 x 240 validation (one reference) = 1200 plant steps (the split protocol)
+ARGS = ["+env=arm2dof", ONE_VALIDATION, "env.test_trajectories=[quintic]", "collector.total_frames=1200",
+        "collector.iterations=3", "algo.updates_per_iteration=20", "algo.ablations=[]", "logger=none", "progress=false",
+        "plot=false", "env.num_envs=8"]
 
 
 def _cmd(run_dir):

@@ -129,7 +129,8 @@ def test_adaptive_run_tracks_and_counts_every_step(tmp_path):
     result = run_in_process(tmp_path, "+env=arm2dof", "algo=adaptive", "collector.total_frames=1200",
                             "algo.build.rates=[0.1]", "env.test_trajectories=[fast_sine]", "logger=none",
                             "plot=false", "progress=false")
-    assert result["adaptation_rate"] == 0.1 and result["samples"] == 48 + 240  # excitation + one validation rollout
+    # the excitation and one rollout of each validation reference (validation_sine, validation_move)
+    assert result["adaptation_rate"] == 0.1 and result["samples"] == 48 + 2 * 240
     assert result["gains"]["normalisation"] > 0
     # without the normaliser or without the composite term it loses track here (0.3-0.6 rad, docs/baselines.md)
     assert result["test"]["fast_sine"]["rmse"] < 0.005

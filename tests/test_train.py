@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from _cli import CONFIGS, run_in_process
+from _cli import CONFIGS, ONE_VALIDATION, run_in_process
 
 from llearn_torchrl import TrajectoryStack, evaluate_suite, load_controller
 from llearn_torchrl.envs import Arm2DOFEnv, TwoLinkArm
@@ -20,7 +20,7 @@ TINY = ["protocol=paper", "collector.total_frames=96", "env.paper.iterations=2",
         "env.trajectory=quintic", "algo.ablations=[]", "progress=false"]
 # the split protocol at a tiny budget: 48 identification + 2 x 336 collected + 2 x 240 validation = 1200 plant steps;
 # scored on two test references of different lengths (480 and 720 steps)
-SPLIT = ["collector.total_frames=1200", "collector.iterations=2", "env.test_trajectories=[quintic,spline]",
+SPLIT = [ONE_VALIDATION, "collector.total_frames=1200", "collector.iterations=2", "env.test_trajectories=[quintic,spline]",
          "algo.updates_per_iteration=3", "progress=false"]
 
 
@@ -255,7 +255,7 @@ def test_training_improves_tracking_and_its_log_round_trips_through_the_fit(tmp_
     from llearn_torchrl.models import ModelFree
     from llearn_torchrl.trainers.factories import make_controller
 
-    _run(tmp_path, "+env=arm2dof", "collector.total_frames=2000", "collector.iterations=2",
+    _run(tmp_path, "+env=arm2dof", ONE_VALIDATION, "collector.total_frames=2000", "collector.iterations=2",
          "algo.updates_per_iteration=150", "env.test_trajectories=[quintic,chirp]", "algo.ablations=[untrained,modelfree]",
          "algo.fit_tolerance=null",  # the fixed count its figures above were measured at
          "save_dataset=true", "logger=none", "plot=false", "progress=false")

@@ -178,7 +178,8 @@ def build_mppi(*, task: TrackingTask, roles: dict, env: TrackingEnvBase, total_f
     summary = {"samples": samples, "identification_steps": identification, "collected": iterations * per_batch,
                "validation_steps": iterations * validation, "iterations": iterations, "updates": updates,
                "selected_iteration": best[2], "train_time_s": time.perf_counter() - started, "scales": scales,
-               "validation_fitted": bool(store_validation), "world_model": world_model, "world_model_parameters": sum(p.numel() for p in net.parameters()),
+               "validation_fitted": bool(store_validation), "world_model": world_model,
+               "world_model_parameters": sum(p.numel() for p in net.parameters()),
                "prior_gains": gains, "history": history}
     if out_dir is not None:  # the learning history (validation RMSE per iteration) beside eval.json
         (Path(out_dir) / "mppi.json").write_text(json.dumps({k: summary[k] for k in (

@@ -61,8 +61,8 @@ class LLearningTrainer:
 
     The validation rollouts are plant steps: they count in ``samples``. By default their transitions stay out of the
     replay buffer (Algorithm 1 does not add the ``E_k`` test's rollout to ``M``), so the model is chosen on
-    references it was not fitted on; ``store_validation=True`` fits on them too. Whatever is passed as ``validation_env`` is used for
-    model selection, so it must not be the reference you score on.
+    references it was not fitted on; ``store_validation=True`` fits on them too. Whatever is passed as
+    ``validation_env`` is used for model selection, so it must not be the reference you score on.
 
     Args:
         collector: a TorchRL collector running ``controller`` followed by the exploration noise (``None`` when a

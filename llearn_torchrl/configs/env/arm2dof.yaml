@@ -8,8 +8,9 @@ env:
     options: ${env.kwargs}
   # protocol=split: the three roles (names of llearn_torchrl.envs.arm2dof.arm_trajectory), never sharing a reference
   train_trajectory: random_sine          # a random multi-sine family, a new member per episode
-  validation_trajectory: [validation_sine]  # Algorithm 1's E_k test and the model choice (counted; held out of the
-                                            # fit unless algo.store_validation)
+  validation_trajectory: [validation_sine, validation_move]  # Algorithm 1's E_k test and the model choice: a sine
+                       # and a point-to-point move (docs/protocol.md), counted, held out of the fit unless
+                       # algo.store_validation
   test_trajectories: [sine, quintic, chirp, spline, lissajous, fast_sine]  # scored only; the first is eval.json's rmse
   # protocol=paper: the one reference trained, selected and scored (sine | quintic), with the settings below
   trajectory: sine

@@ -8,7 +8,7 @@ env:
     _target_: llearn_torchrl.envs.registry.IiwaTask
     urdf_path: ${env.kwargs.urdf_path}
   train_trajectory: random_sine
-  validation_trajectory: [validation_sine]
+  validation_trajectory: [validation_sine, validation_move]  # a sine and a point-to-point move, held out of the fit
   test_trajectories: [sine, chirp, spline, lissajous, fast_sine]
   trajectory: sine
   num_envs: 8
