@@ -489,6 +489,13 @@ def render(env: str, quick: bool) -> str:
         trained.setdefault(", ".join(f"`{n}`" for n in names), []).append(labels[key])
     notes.append("Training references (each run's `train_trajectory`): "
                  + "; ".join(f"{names} for {', '.join(keys)}" for names, keys in trained.items()) + ".")
+    selected: dict[str, list[str]] = {}  # and which validation suite chose (and counted against) each row
+    for key, budgets in runs.items():
+        suites = sorted({str(r.get("validation_trajectory", "?")) if r.get("validation_steps") else "none"
+                         for seeds in budgets.values() for r in seeds})
+        selected.setdefault(" and ".join(s if s == "none" else f"`{s}`" for s in suites), []).append(labels[key])
+    notes.append("Validation references (each run's `validation_trajectory`; none: the method runs no validation): "
+                 + "; ".join(f"{s} for {', '.join(keys)}" for s, keys in selected.items()) + ".")
     notes.append(validation_note(runs, labels))
     refs = list(runs["oracle"][min(runs["oracle"])][0]["test_trajectories"])
     summary = summarise(runs, refs)
