@@ -24,10 +24,10 @@ ARM_TRAJECTORIES = (
     "validation_move",
 )
 #: The split protocol's references (``configs/env/arm2dof.yaml``): the training family, the validation references
-#: (a fixed draw of another seed of that family and a fixed point-to-point move) and the scored suite: the paper's
+#: (a fixed draw of another seed of its sine half and a fixed point-to-point move) and the scored suite: the paper's
 #: two plus four families of which no member is trained on or selected with.
 ARM_PROTOCOL = {
-    "train": "random_sine", "validation": ["validation_sine", "validation_move"],
+    "train": "random_mix", "validation": ["validation_sine", "validation_move"],
     "test": ["sine", "quintic", "chirp", "spline", "lissajous", "fast_sine"],
 }
 

@@ -79,7 +79,7 @@ class CrazyflieTask(_OptionsTask):
 # -------------------------------------------------------------------------------------------- n-link arms
 JOINT_SUITE = ("sine", "chirp", "spline", "lissajous", "fast_sine", "random_sine", "random_mix", "validation_sine",
                "validation_move")
-JOINT_PROTOCOL = {"train": "random_sine", "validation": ["validation_sine", "validation_move"],
+JOINT_PROTOCOL = {"train": "random_mix", "validation": ["validation_sine", "validation_move"],
                   "test": ["sine", "chirp", "spline", "lissajous", "fast_sine"]}
 
 

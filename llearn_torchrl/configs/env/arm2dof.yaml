@@ -7,7 +7,8 @@ env:
     name: ${env.name}
     options: ${env.kwargs}
   # protocol=split: the three roles (names of llearn_torchrl.envs.arm2dof.arm_trajectory), never sharing a reference
-  train_trajectory: random_sine          # a random multi-sine family, a new member per episode
+  train_trajectory: random_mix  # random multi-sines or point-to-point moves filling their box, a new member per
+                                # episode; chosen on held-out validation (docs/results.md, train-family-selection-3)
   validation_trajectory: [validation_sine, validation_move]  # Algorithm 1's E_k test and the model choice: a sine
                        # and a point-to-point move (docs/protocol.md), counted, held out of the fit unless
                        # algo.store_validation

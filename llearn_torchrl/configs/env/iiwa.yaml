@@ -7,7 +7,7 @@ env:
   task:
     _target_: llearn_torchrl.envs.registry.IiwaTask
     urdf_path: ${env.kwargs.urdf_path}
-  train_trajectory: random_sine
+  train_trajectory: random_mix  # chosen on held-out validation (docs/results.md, train-family-selection-3)
   validation_trajectory: [validation_sine, validation_move]  # a sine and a point-to-point move, held out of the fit
   test_trajectories: [sine, chirp, spline, lissajous, fast_sine]
   trajectory: sine

@@ -13,7 +13,7 @@ env:
     payload: ${env.kwargs.payload}
     friction: ${env.kwargs.friction}
   # protocol=split (names of llearn_torchrl.envs.registry.joint_reference, about the hanging pose)
-  train_trajectory: random_sine
+  train_trajectory: random_mix  # chosen on held-out validation (docs/results.md, train-family-selection-3)
   validation_trajectory: [validation_sine, validation_move]  # a sine and a point-to-point move, held out of the fit
   test_trajectories: [sine, chirp, spline, lissajous, fast_sine]
   trajectory: sine       # protocol=paper and the RL baselines: not supported for this env (no paper settings)
