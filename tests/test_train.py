@@ -242,7 +242,8 @@ def test_multirun_sweep_with_the_joblib_launcher(tmp_path, monkeypatch):
 def test_training_improves_tracking_and_its_log_round_trips_through_the_fit(tmp_path):
     """The real trainer on the shipped arm, seeded and small (2,000 plant steps, 300 updates): on two test references
     that neither training nor selection saw, the learned model tracks at least 20x better than the same DeLaN at its
-    initial weights and 2x better than no model, with the same gains (measured here: about 250x and 3.5-12x).
+    initial weights and 2x better than no model, with the same gains (measured here on 2026-12-17, when the validation
+    rollouts were still fitted on: about 250x and 3.5-12x).
 
     The run's log (``save_dataset=true``: every plant step in the format of docs/data.md) then goes through the
     offline fit and drives a controller with the rule's gains: logs -> fit -> controller, end to end. Measured here
