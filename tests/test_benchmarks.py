@@ -95,6 +95,21 @@ def _peer_run(folder: Path, key: str, budget: int, seed: int, samples: int, rmse
         {"env": "arm2dof", "seed": seed, "samples": samples, "test": test, "test_trajectories": list(rmse), **extra}))
 
 
+def test_peer_tables_say_which_rows_fitted_on_their_validation_rollouts(monkeypatch):
+    """A run's ``validation_fitted`` decides; runs cached before the key existed fitted on them when their method fits
+    a model (L-Learning, MPPI) and never otherwise."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import peers
+
+    runs = {"old": {10000: [{"algo": "llearn"}]}, "new": {10000: [{"algo": "llearn", "validation_fitted": False}]},
+            "mixed": {5000: [{"algo": "mppi"}], 10000: [{"algo": "mppi", "validation_fitted": False}]},
+            "sac": {10000: [{"algo": "sac"}]}}
+    labels = {"old": "old L", "new": "new L", "mixed": "MPPI", "sac": "SAC"}
+    assert peers.validation_note(runs, labels) == (
+        "Validation rollouts (counted by every row): fitted on, so also training data, by old L, MPPI (some of its "
+        "runs); held out of any fit by new L, SAC.")
+
+
 def test_peer_tables_find_the_steps_to_the_oracle_from_a_cache(tmp_path, monkeypatch):
     """benchmarks/peers.py --render-only on a synthetic cache: the ratios, the 1.1x-oracle budgets, a diverged seed,
     a row added with --extra-run, L-Learning's protocol runs reused with their ablation rows, the discriminating
