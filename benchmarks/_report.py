@@ -20,6 +20,17 @@ RESULTS_MD = ROOT / "docs" / "results.md"
 RESULTS_DIR = ROOT / "benchmarks" / "results"
 
 
+#: the methods that fit a model on the plant steps they collect; the others choose among fixed candidates (or, the RL
+#: rows, never put a validation step in their replay buffer)
+_FITTING = ("llearn", "mppi")
+
+
+def validation_fitted(run: dict) -> bool:
+    """Whether a run fitted on its validation rollouts: its ``validation_fitted``; runs made before that key existed
+    (``algo.store_validation``) always did when their method fits a model."""
+    return bool(run.get("validation_fitted", run.get("algo") in _FITTING))
+
+
 def run_training(overrides: list[str], out_dir: Path) -> dict:
     """``python -m llearn_torchrl.train <overrides>`` in this process, writing into ``out_dir``."""
     import llearn_torchrl

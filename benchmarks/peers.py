@@ -31,7 +31,7 @@ from pathlib import Path
 
 import _report
 import torch
-from _report import command, machine, run_training, stamp, write_section
+from _report import command, machine, run_training, stamp, validation_fitted, write_section
 
 TOLERANCE = 1.1  # "within 1.1x the oracle": a method's median RMSE over the oracle's median RMSE
 
@@ -142,15 +142,13 @@ def _slim(result: dict) -> dict:
     return {k: result[k] for k in keep if k in result}
 
 
-#: the methods that fit a model on the plant steps they collect; the others choose among fixed candidates (or, the RL
-#: rows, never put a validation step in their replay buffer)
-_FITTING = ("llearn", "mppi")
-
-
-def validation_fitted(run: dict) -> bool:
-    """Whether a run fitted on its validation rollouts: its ``validation_fitted``; runs cached before that key existed
-    (``algo.store_validation``) always did when their method fits a model."""
-    return bool(run.get("validation_fitted", run.get("algo") in _FITTING))
+def _rows_by(runs: dict, labels: dict, describe, joiner: str) -> dict[str, list[str]]:
+    """The rows' labels grouped by what ``describe(run)`` says of their runs (the distinct answers, joined)."""
+    groups: dict[str, list[str]] = {}
+    for key, budgets in runs.items():
+        said = sorted({describe(r) for seeds in budgets.values() for r in seeds})
+        groups.setdefault(joiner.join(said), []).append(labels[key])
+    return groups
 
 
 def validation_note(runs: dict, labels: dict) -> str:
@@ -482,18 +480,12 @@ def render(env: str, quick: bool) -> str:
         notes.append(f"{labels[key]} (`algo={first.get('algo')}`): finished runs added with --extra-run from "
                      + ", ".join(f"`{source}`" for source in sources) + " (not run by this script).")
     runs = {k: runs[k] for k in order}
-    # which data each row was trained on: a default's training family may have changed since a cached row ran
-    trained: dict[str, list[str]] = {}
-    for key, budgets in runs.items():
-        names = sorted({r.get("train_trajectory", "?") for seeds in budgets.values() for r in seeds})
-        trained.setdefault(", ".join(f"`{n}`" for n in names), []).append(labels[key])
+    # which data each row was trained on and which suite chose it: a default may have changed since a cached row ran
+    trained = _rows_by(runs, labels, lambda r: f"`{r.get('train_trajectory', '?')}`", ", ")
     notes.append("Training references (each run's `train_trajectory`): "
                  + "; ".join(f"{names} for {', '.join(keys)}" for names, keys in trained.items()) + ".")
-    selected: dict[str, list[str]] = {}  # and which validation suite chose (and counted against) each row
-    for key, budgets in runs.items():
-        suites = sorted({str(r.get("validation_trajectory", "?")) if r.get("validation_steps") else "none"
-                         for seeds in budgets.values() for r in seeds})
-        selected.setdefault(" and ".join(s if s == "none" else f"`{s}`" for s in suites), []).append(labels[key])
+    selected = _rows_by(runs, labels, lambda r: f"`{r.get('validation_trajectory', '?')}`" if r.get("validation_steps")
+                        else "none", " and ")
     notes.append("Validation references (each run's `validation_trajectory`; none: the method runs no validation): "
                  + "; ".join(f"{s} for {', '.join(keys)}" for s, keys in selected.items()) + ".")
     notes.append(validation_note(runs, labels))

@@ -19,7 +19,7 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from _report import command, machine, mean_std, run_training, stamp, write_section
+from _report import command, machine, mean_std, run_training, stamp, validation_fitted, write_section
 
 ROWS = ("oracle", "modelfree", "untrained", "mlp", "llearn")
 LABELS = {"oracle": "oracle (true model)", "modelfree": "model-free (D = C = G = 0)", "untrained": "untrained DeLaN",
@@ -41,9 +41,8 @@ def gap_closed(method: float, modelfree: float, oracle: float) -> float:
 
 
 def _validation_data(runs: list[dict]) -> str:
-    """Whether the runs fitted on their validation rollouts (``algo.store_validation``; runs made before that option
-    existed always did)."""
-    fitted = {r.get("validation_fitted", True) for r in runs}
+    """Whether the runs fitted on their validation rollouts (``algo.store_validation``)."""
+    fitted = {validation_fitted(r) for r in runs}
     if len(fitted) > 1:
         return "their rollouts held out of the fit in some runs and fitted on in others"
     return "its rollouts fitted on too" if fitted.pop() else "its rollouts counted but held out of the fit"
