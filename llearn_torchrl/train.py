@@ -186,6 +186,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
             save_dataset(recorder.dataset(), out_dir / "dataset.npz")
         controller = trainer.controller
         model_kwargs["energy_scale"] = controller.model.energy_scale
+        model_kwargs["potential_scale"] = controller.model.potential_scale
         ablations = _ablations(cfg, task, controller, trainer, untrained, test_env)
     elif cfg.algo.get("build") is not None:
         controller, summary = _built(cfg, task, roles, test_env, logger, manual, gain_settings, out_dir)
@@ -403,7 +404,7 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
         logger=logger, progress=cfg.progress, noise=noise, on_iteration=_checkpointer(cfg, out_dir),
         select_by=algo.select_by, store_validation=not paper and bool(algo.get("store_validation", False)),
         gain_rule=rule, identification=excitation,
-        calibrate=bool(identification) and auto_inertia,
+        calibrate=bool(identification) and auto_inertia, potential_unit=str(algo.get("potential_unit", "energy")),
         transition_sink=None if recorder is None else lambda data: recorder.add(data.cpu()), noise_rule=noise_rule,
         fit_tolerance=None if paper else algo.get("fit_tolerance"),
         max_update_chunks=1 if paper else int(algo.get("max_update_chunks", 1)),

@@ -61,6 +61,12 @@ class DeLaN(LagrangianSystem):
             the torque after 3,000 offline updates, and 1.6 % with the factor learned (section ``chain-fit`` of
             docs/results.md, ``benchmarks/chain_fit.py``). Online, with inertia-shaped noise, it trained a 5-link
             arm on one seed of three, at 3x issue 8's budget (section ``planar-chains``).
+        potential_scale: beyond the paper, a unit of its own for the potential: :math:`\hat P = s_P \hat P_{net}`
+            (times the learned factor, if any), where eq. (9) has one unit :math:`s` for both energies. ``None``: the
+            paper's single unit. Inertia and gravity differ in scale by the plant's :math:`g / l`: on a 3-link arm
+            whose identified inertia unit is 0.2 kg m^2, a 30 N m gravity torque asks the potential network for
+            outputs of ~150, which Adam at lr 0.01 reaches slowly; in the typical force's unit it is ~3 (section
+            ``potential-unit`` of docs/results.md).
 
     Examples:
         >>> import torch
@@ -84,6 +90,7 @@ class DeLaN(LagrangianSystem):
         diagonal_min: float = 0.0,
         energy_scale: float = 1.0,
         learn_energy_scale: bool = False,
+        potential_scale: float | None = None,
     ) -> None:
         super().__init__()
         if n_dof < 1:
@@ -100,6 +107,9 @@ class DeLaN(LagrangianSystem):
         # this way. Not persistent: checkpoints keep it in the model's kwargs, as before
         self.register_buffer("_energy_scale", torch.ones((), dtype=torch.float64), persistent=False)
         self.energy_scale = energy_scale  # the property's setter checks it
+        # 0 means "the energy unit" (the paper's single unit); a buffer for the same reason as _energy_scale
+        self.register_buffer("_potential_scale", torch.zeros((), dtype=torch.float64), persistent=False)
+        self.potential_scale = potential_scale
         self.learn_energy_scale = bool(learn_energy_scale)
         if self.learn_energy_scale:
             self.log_energy_gain = nn.Parameter(torch.zeros(()))
@@ -212,6 +222,23 @@ class DeLaN(LagrangianSystem):
             raise ValueError(f"DeLaN: energy_scale must be > 0, got {value}.")
         self._energy_scale.fill_(float(value))
 
+    @property
+    def potential_scale(self) -> float | None:
+        """The potential's own unit :math:`s_P` (N m per rad for an arm), ``None`` where it is the energy unit."""
+        value = float(self._potential_scale)
+        return value if value > 0 else None
+
+    @potential_scale.setter
+    def potential_scale(self, value: float | None) -> None:
+        if value is not None and not float(value) > 0:
+            raise ValueError(f"DeLaN: potential_scale must be > 0 or None, got {value}.")
+        self._potential_scale.fill_(0.0 if value is None else float(value))
+
+    def _potential_ratio(self) -> torch.Tensor:
+        """:math:`s_P / s_0`: the potential network's output in the energy unit (1 without a unit of its own)."""
+        unset = self._potential_scale <= 0
+        return torch.where(unset, torch.ones_like(self._potential_scale), self._potential_scale / self._energy_scale)
+
     def scale(self) -> torch.Tensor:
         """The energy unit in use: ``energy_scale``, times the learned factor with ``learn_energy_scale`` (a 0-dim
         tensor; float64 without the factor, which multiplies float32 tensors exactly as the Python float did)."""
@@ -228,7 +255,8 @@ class DeLaN(LagrangianSystem):
 
     def potential(self, q: torch.Tensor) -> torch.Tensor:
         r"""Potential energy :math:`\hat P_\xi(q)`, ``[*B]``."""
-        return self.scale() * self._run(self.potential_net, self._features(q, False)[0], None)[0].squeeze(-1)
+        out = self._run(self.potential_net, self._features(q, False)[0], None)[0].squeeze(-1)
+        return self.scale() * self._potential_ratio() * out
 
     def lagrangian(self, q: torch.Tensor, qdot: torch.Tensor) -> torch.Tensor:
         r""":math:`\hat L = \tfrac12 \dot q^\top \hat D(q) \dot q - \hat P(q)` (eq. 9), ``[*B]``.
@@ -242,7 +270,7 @@ class DeLaN(LagrangianSystem):
         v = (qdot.unsqueeze(-2) @ R).squeeze(-2)  # (R^T qdot)^T
         potential = self._run(self.potential_net, x, None)[0].squeeze(-1)
         kinetic = 0.5 * (v.square().sum(-1) + self.epsilon * qdot.square().sum(-1))
-        return self.scale() * (kinetic - potential)
+        return self.scale() * (kinetic - self._potential_ratio() * potential)
 
     def terms(self, q: torch.Tensor, qdot: torch.Tensor):
         r"""Structured path: ``(D, C, G)`` of eq. (4) from the networks' forward-mode Jacobians.
@@ -264,7 +292,7 @@ class DeLaN(LagrangianSystem):
         M = (dD @ qdot.unsqueeze(-1)).squeeze(-1).movedim(0, -2)  # M[..., a, c] = (dD_a qdot)_c
         C = 0.5 * (D_dot + M.transpose(-1, -2) - M)
         _, jP = self._run(self.potential_net, x, jx, value=False)
-        return D, C, scale * jP.squeeze(-1).movedim(0, -1)
+        return D, C, (scale * self._potential_ratio()) * jP.squeeze(-1).movedim(0, -1)
 
     def inverse_dynamics(self, q, qdot, qddot, method: str = "structured") -> torch.Tensor:
         r"""The generalised force :math:`\hat u` that produces ``qddot`` at ``(q, qdot)`` (eq. 11).
@@ -309,7 +337,7 @@ class DeLaN(LagrangianSystem):
         self._run(self.potential_net, x, None, value=False, slopes=p_slopes)
         # one pull-back to the features for both networks: grad (qdot^T R v) - grad P_net
         g_x = self._pullback(self.mass_net, slopes, g_raw) - self._pullback(
-            self.potential_net, p_slopes, x.new_ones((*x.shape[:-1], 1)))
+            self.potential_net, p_slopes, self._potential_ratio().to(x).expand(*x.shape[:-1], 1))
         n_a = qa.shape[-1]
         g_a = g_x[..., :n_a] * ca - g_x[..., n_a:2 * n_a] * sa
         grad_q = g_a @ self._select_angular.to(q.dtype).T + g_x[..., 2 * n_a:] @ self._select_linear.to(q.dtype).T

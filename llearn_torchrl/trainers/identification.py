@@ -140,6 +140,29 @@ def estimate_scales(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor, u:
     }
 
 
+POTENTIAL_UNITS = ("energy", "force")
+
+
+def potential_unit(scales: dict, unit: str) -> float | None:
+    r"""The DeLaN's potential unit (``DeLaN.potential_scale``) from :func:`estimate_scales`' ``scales``.
+
+    ``"energy"``: ``None``, the paper's single unit for both energies (eq. 9). ``"force"``: the geometric mean of
+    ``force_scale``, the typical applied force, which the gravity torques a potential must produce are of the order of
+    (at rest the force is the gravity); the potential network's outputs then stay of order one whatever the plant's
+    :math:`g / l`.
+
+    Examples:
+        >>> potential_unit({"force_scale": [4.0, 1.0]}, "force"), potential_unit({"force_scale": [4.0]}, "energy")
+        (2.0, None)
+    """
+    if unit not in POTENTIAL_UNITS:
+        raise ValueError(f"potential unit: expected one of {POTENTIAL_UNITS}, got {unit!r}.")
+    if unit == "energy":
+        return None
+    force = torch.as_tensor(scales["force_scale"], dtype=torch.float64)
+    return float(force.log().mean().exp())
+
+
 def constant_inertia_features(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor,
                               angular: torch.Tensor | None = None) -> torch.Tensor:
     r"""The regressors of :func:`estimate_scales`' least-squares fit of a constant-inertia model,
@@ -196,4 +219,5 @@ def excitation_samples(task, reference: str, steps: int, sigma, *, systems: int,
     return probe.samples(data[~data["next", "terminated"].reshape(-1)])
 
 
-__all__ = ["ConstantInertia", "constant_inertia_features", "estimate_scales", "excitation_samples", "excite"]
+__all__ = ["POTENTIAL_UNITS", "ConstantInertia", "constant_inertia_features", "estimate_scales", "excitation_samples",
+           "excite", "potential_unit"]

@@ -16,7 +16,7 @@ from tqdm.auto import tqdm
 from llearn_torchrl.evaluation import SuiteResult, evaluate_suite
 from llearn_torchrl.modules.controller import LyapunovController
 from llearn_torchrl.objectives.delan_loss import DeLaNLoss
-from llearn_torchrl.trainers.identification import estimate_scales
+from llearn_torchrl.trainers.identification import POTENTIAL_UNITS, estimate_scales, potential_unit
 
 
 class Timer:
@@ -92,6 +92,9 @@ class LLearningTrainer:
             :func:`~llearn_torchrl.trainers.excite`), run once before iteration 1.
         calibrate: set ``model.energy_scale`` and the loss's ``force_scale`` from the identification data
             (:func:`~llearn_torchrl.trainers.estimate_scales`).
+        potential_unit: with ``calibrate``, ``model.potential_scale`` from the same data
+            (:func:`~llearn_torchrl.trainers.identification.potential_unit`): ``"energy"`` (the paper's one unit) or
+            ``"force"``.
         transition_sink: called with every batch of plant transitions, time along the last dimension: the
             identification's, each collection's and each validation reference's (e.g.
             :class:`~llearn_torchrl.data.DatasetRecorder`'s ``add``, to log the run in the dataset format).
@@ -148,6 +151,7 @@ class LLearningTrainer:
         gain_rule: Callable[[torch.nn.Module], dict] | None = None,
         identification: Callable[[], TensorDictBase] | None = None,
         calibrate: bool = False,
+        potential_unit: str = "energy",
         transition_sink: Callable[[TensorDictBase], None] | None = None,
         noise_rule: Callable[[torch.nn.Module], float] | None = None,
         fit_tolerance: float | None = None,
@@ -161,6 +165,8 @@ class LLearningTrainer:
             raise ValueError("noise_rule needs the exploration module it sizes: pass noise=...")
         if calibrate and identification is None:
             raise ValueError("calibrate=True needs the identification data: pass identification=...")
+        if potential_unit not in POTENTIAL_UNITS:
+            raise ValueError(f"potential_unit: expected one of {POTENTIAL_UNITS}, got {potential_unit!r}.")
         if fit_tolerance is not None and not fit_tolerance > 0:
             raise ValueError(f"fit_tolerance: expected a positive relative force error or None, got {fit_tolerance}.")
         if max_update_chunks < 1:
@@ -171,7 +177,7 @@ class LLearningTrainer:
         self.logger, self.progress, self.on_iteration, self.noise = logger, progress, on_iteration, noise
         self.lr_scheduler, self.select_by, self.store_validation = lr_scheduler, select_by, bool(store_validation)
         self.gain_rule, self.identification, self.calibrate = gain_rule, identification, bool(calibrate)
-        self.transition_sink, self.noise_rule = transition_sink, noise_rule
+        self.transition_sink, self.noise_rule, self.potential_unit = transition_sink, noise_rule, potential_unit
         self.fit_tolerance = None if fit_tolerance is None else float(fit_tolerance)
         self.max_update_chunks = int(max_update_chunks)
         self.extra_update_chunks = 0
@@ -204,6 +210,7 @@ class LLearningTrainer:
         return {
             "model": self.controller.model.state_dict(), "gains": self.controller.gains(),
             "energy_scale": getattr(self.controller.model, "energy_scale", None),
+            "potential_scale": getattr(self.controller.model, "potential_scale", None),
             "loss": self.loss_module.state_dict(), "optimizer": self.optimizer.state_dict(),
             "noise": None if self.noise is None else self.noise.state_dict(),
             "lr_scheduler": None if self.lr_scheduler is None else self.lr_scheduler.state_dict(),
@@ -220,6 +227,8 @@ class LLearningTrainer:
         model = self.controller.model
         if state["energy_scale"] is not None:
             model.energy_scale = state["energy_scale"]
+        if state.get("potential_scale") is not None:
+            model.potential_scale = state["potential_scale"]
         model.load_state_dict(state["model"])
         self._set_gains(state["gains"])
         self.loss_module.load_state_dict(state["loss"])
@@ -315,6 +324,8 @@ class LLearningTrainer:
             angular = getattr(self.controller.model, "angular", None)
             self.scales = estimate_scales(q, qdot, qddot, u, angular)
             self.controller.model.energy_scale = self.scales["inertia_scale"]
+            self.scales["potential_scale"] = potential_unit(self.scales, self.potential_unit)
+            self.controller.model.potential_scale = self.scales["potential_scale"]
             self.loss_module.force_scale.copy_(torch.as_tensor(self.scales["force_scale"]))
         self._noise_from_excitation(data)
         with self.timer("train"):

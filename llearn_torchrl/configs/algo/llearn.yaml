@@ -43,6 +43,8 @@ noise_shape: force       # force: N(0, I_0^2) on the force (Algorithm 1) | inert
                          # acceleration re-derived from the learned model after every update round so that no joint's
                          # force noise exceeds noise_fraction of its limit (modules/exploration.py); the
                          # identification phase excites with force noise either way
+potential_unit: energy   # the DeLaN's potential unit, set by the identification: energy (eq. 9's one unit for both
+                         # energies) | force (the identified typical force: DeLaN's potential_scale)
 identification_fraction: 0.04  # share of the budget spent on open-loop excitation before iteration 1, which sets
                                # the energy and force scales (env.inertia_scale / force_scale null)
 ablations: [oracle, modelfree, untrained, mlp]  # scored on the test references with L-Learning's final gains
