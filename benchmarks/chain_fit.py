@@ -9,15 +9,17 @@ never a method's input: this says what a fit can do with such data, not what a t
 
 Fit: :func:`~llearn_torchrl.fit.fit_model` with the simulator's accelerations, ``--updates`` updates, and the energy
 unit as estimated (the identified constant inertia's geometric-mean eigenvalue), with a learned factor on it
-(``learn_energy_scale``), or fixed (``--units``). Reported: the torque error's RMS over the torque's RMS, on the
-training episodes and on held-out ones (5 % of them). ``--write`` puts the table into section ``chain-fit`` of
-docs/results.md.
+(``learn_energy_scale``), or fixed (``--units``); and the potential in that unit (``energy``, eq. 9) or in a unit of
+its own, the data's typical force (``force``, ``potential_unit``; ``--potential-units``). Reported: the torque
+error's RMS over the torque's RMS, on the training episodes and on held-out ones (5 % of them). ``--write`` puts the
+table into section ``chain-fit`` of docs/results.md.
 
-    python benchmarks/chain_fit.py --links 3 5 --updates 3000 [--write]
+    python benchmarks/chain_fit.py --links 3 5 --updates 3000 --potential-units energy force [--write]
 """
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 
 import torch
@@ -27,6 +29,7 @@ from llearn_torchrl.data import dataset_from_rollout
 from llearn_torchrl.envs.registry import make_task
 from llearn_torchrl.fit import fit_model
 from llearn_torchrl.modules import LyapunovController, inertia_noise_scale, lyapunov_gains
+from llearn_torchrl.trainers.identification import POTENTIAL_UNITS
 
 NOISE_SHAPES = ("force", "inertia")
 
@@ -70,6 +73,7 @@ def main() -> None:
     parser.add_argument("--noise", nargs="+", default=list(NOISE_SHAPES), choices=NOISE_SHAPES)
     parser.add_argument("--updates", type=int, default=3000)
     parser.add_argument("--units", type=float, nargs="*", default=[1.0], help="fixed energy units to try as well")
+    parser.add_argument("--potential-units", nargs="+", default=["energy", "force"], choices=POTENTIAL_UNITS)
     parser.add_argument("--steps", type=int, default=1250, help="control steps per member")
     parser.add_argument("--write", action="store_true", help="write the table to docs/results.md")
     args = parser.parse_args()
@@ -80,12 +84,13 @@ def main() -> None:
             data = collect(n, shape, steps=args.steps)
             fits = [("estimated", {}), ("estimated x learned factor", {"learn_energy_scale": True})]
             fits += [(f"fixed {u:g}", {"energy_scale": u}) for u in args.units]
-            for label, kwargs in fits:
+            for (label, kwargs), potential in itertools.product(fits, args.potential_units):
                 started = time.perf_counter()
-                result = fit_model(data, test_fraction=0.05, acceleration="given", updates=args.updates, **kwargs)
+                result = fit_model(data, test_fraction=0.05, acceleration="given", updates=args.updates,
+                                   potential_unit=potential, **kwargs)
                 train, test = relative_errors(result)
                 gain = float(result.model.log_energy_gain.detach().exp()) if result.model.learn_energy_scale else 1.0
-                row = {"links": n, "noise": shape, "unit": label, "samples": len(data),
+                row = {"links": n, "noise": shape, "unit": label, "potential": potential, "samples": len(data),
                        "energy_scale": result.metrics["energy_scale"] * gain, "train": train, "test": test,
                        "wall_s": time.perf_counter() - started}
                 print(row, flush=True)
@@ -100,12 +105,14 @@ def write(rows: list[dict], updates: int) -> None:
         f"Command: `{command()}` — {stamp()} — {machine()}. A diagnosis with the true model as the data source (see "
         f"the script's docstring): {updates} offline updates with the simulator's accelerations. Error: the torque "
         "error's RMS over the torque's RMS, on the training episodes and on 5 % held out. Energy unit: the one the "
-        "fitted model ends with.", "",
-        "| links | noise | energy unit | samples | unit at the end | train error | held-out error |",
-        "|---|---|---|---|---|---|---|",
+        "fitted model ends with. Potential unit: `energy`, the potential in the energy unit (eq. 9's one unit); "
+        "`force`, in a unit of its own, the geometric mean of the data's RMS force per coordinate "
+        "(`potential_unit=\"force\"`).", "",
+        "| links | noise | energy unit | potential unit | samples | unit at the end | train error | held-out error |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    lines += [f"| {r['links']} | {r['noise']} | {r['unit']} | {r['samples']} | {r['energy_scale']:.3g} | "
-              f"{r['train']:.3g} | {r['test']:.3g} |" for r in rows]
+    lines += [f"| {r['links']} | {r['noise']} | {r['unit']} | {r.get('potential', 'energy')} | {r['samples']} | "
+              f"{r['energy_scale']:.3g} | {r['train']:.3g} | {r['test']:.3g} |" for r in rows]
     write_section("chain-fit", "\n".join(lines), {"rows": rows, "updates": updates, "machine": machine(),
                                                   "date": stamp()})
 

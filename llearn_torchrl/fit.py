@@ -29,6 +29,7 @@ from llearn_torchrl.models.delan import DeLaN
 from llearn_torchrl.objectives.delan_loss import DeLaNLoss
 from llearn_torchrl.trainers.factories import make_lr_scheduler, make_model, make_optimizer
 from llearn_torchrl.trainers.identification import estimate_scales as identification_scales
+from llearn_torchrl.trainers.identification import potential_unit as potential_unit_of
 
 MODEL_FORMAT_VERSION = 1
 MODEL_KIND = "delan_fit"
@@ -173,6 +174,7 @@ def fit_model(
     diagonal_min: float = 0.1,
     energy_scale: float | None = None,
     learn_energy_scale: bool = False,
+    potential_unit: str = "energy",
     force_scale: float | Sequence[float] | None = None,
     lr: float = 3e-3,
     warmup_updates: int | None = None,
@@ -203,6 +205,9 @@ def fit_model(
             (:func:`make_model`).
         angular: which coordinates are angles; ``None`` takes ``metadata["angular"]`` or else all ``True``.
         energy_scale, force_scale: ``None`` estimates them from the training episodes (:func:`estimate_scales`).
+        potential_unit: the DeLaN's potential unit, ``"energy"`` (eq. 9's one unit) or ``"force"`` (the geometric mean
+            of ``force_scale``), as ``algo.potential_unit`` online
+            (:func:`~llearn_torchrl.trainers.identification.potential_unit`).
         lr, warmup_updates, final_lr_fraction, weight_decay, grad_clip: the optimiser; ``warmup_updates=None`` is
             ``min(300, updates // 10)``.
         log_every: record the loss every this many updates (0 = never).
@@ -243,7 +248,8 @@ def fit_model(
 
     model_kwargs = {"hidden_sizes": [int(h) for h in hidden_sizes], "activation": activation, "angular": angular,
                     "epsilon": epsilon, "diagonal_shift": diagonal_shift, "diagonal_min": diagonal_min,
-                    "energy_scale": energy_scale, "learn_energy_scale": bool(learn_energy_scale)}
+                    "energy_scale": energy_scale, "learn_energy_scale": bool(learn_energy_scale),
+                    "potential_scale": potential_unit_of({"force_scale": force_scale}, potential_unit)}
     model = make_model(n, **model_kwargs)
     untrained = evaluate_model(model, test)["torque_mse"]
 

@@ -216,10 +216,11 @@ def test_fresh_splines_scores_a_saved_planar_controller_against_the_same_gains_o
 def test_chain_fit_collects_both_noise_shapes_and_fits_each_unit(monkeypatch, capsys):
     _script(monkeypatch, "chain_fit", "--links", "2", "--updates", "3", "--steps", "30", "--units", "2")
     rows = [eval(line, {"inf": math.inf}) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
-    assert [(r["noise"], r["unit"]) for r in rows] == [
-        (noise, unit) for noise in ("force", "inertia") for unit in ("estimated", "estimated x learned factor", "fixed 2")]
+    assert [(r["noise"], r["unit"], r["potential"]) for r in rows] == [
+        (noise, unit, potential) for noise in ("force", "inertia")
+        for unit in ("estimated", "estimated x learned factor", "fixed 2") for potential in ("energy", "force")]
     assert all(r["samples"] > 0 and math.isfinite(r["train"]) and math.isfinite(r["test"]) for r in rows)
-    assert [r["energy_scale"] for r in rows if r["unit"] == "fixed 2"] == [2.0, 2.0]
+    assert [r["energy_scale"] for r in rows if r["unit"] == "fixed 2"] == [2.0] * 4
 
 
 def _eval(path: Path, ratio: float, modelfree: float, overrides: list[str]) -> Path:

@@ -7,8 +7,10 @@ from llearn_torchrl.models import DeLaN
 
 @pytest.fixture(params=[(2, True, "softplus", {}),
                         (3, [True, False, True], "tanh", {"diagonal_shift": 1.0, "diagonal_min": 0.1, "energy_scale": 1e-3}),
-                        (3, True, "tanh", {"energy_scale": 0.3, "learn_energy_scale": True})],
-                ids=["arm-like", "mixed-scaled", "learned-scale"])
+                        (3, True, "tanh", {"energy_scale": 0.3, "learn_energy_scale": True}),
+                        (3, [True, True, False], "tanh", {"energy_scale": 0.3, "potential_scale": 20.0,
+                                                          "learn_energy_scale": True})],
+                ids=["arm-like", "mixed-scaled", "learned-scale", "potential-unit"])
 def model(request):
     n, angular, activation, kwargs = request.param
     model = DeLaN(n, hidden_sizes=(16, 16), angular=angular, activation=activation, **kwargs).double()
@@ -47,6 +49,31 @@ def test_energy_unit_is_a_tensor_the_weights_carry_and_assigning_it_rescales_eve
     assert "_energy_scale" in dict(model.named_buffers()) and "_energy_scale" not in model.state_dict()
     with pytest.raises(ValueError, match="energy_scale must be > 0"):
         model.energy_scale = 0.0
+
+
+def test_potential_unit_scales_the_gravity_alone_and_follows_the_energy_unit_when_unset():
+    torch.manual_seed(0)
+    plain = DeLaN(3, hidden_sizes=(8,), energy_scale=0.5).double()
+    own = DeLaN(3, hidden_sizes=(8,), energy_scale=0.5, potential_scale=20.0).double()
+    own.load_state_dict(plain.state_dict())
+    q, qdot, qddot = _states(3)
+    (D0, C0, G0), (D1, C1, G1) = plain.terms(q, qdot), own.terms(q, qdot)
+    torch.testing.assert_close(D1, D0)
+    torch.testing.assert_close(C1, C0)
+    torch.testing.assert_close(G1, 40 * G0)  # s_P / s = 20 / 0.5
+    torch.testing.assert_close(own.potential(q), 40 * plain.potential(q))
+    for method in ("structured", "hessian"):
+        torch.testing.assert_close(own.inverse_dynamics(q, qdot, qddot, method=method),
+                                   plain.inverse_dynamics(q, qdot, qddot, method=method) + 39 * G0)
+    # the unit is absolute: a new energy unit leaves the gravity where it was
+    own.energy_scale = 1.0
+    torch.testing.assert_close(own.terms(q, qdot)[2], G1)
+    assert plain.potential_scale is None and own.potential_scale == 20.0
+    assert "_potential_scale" in dict(own.named_buffers()) and "_potential_scale" not in own.state_dict()
+    own.potential_scale = None
+    torch.testing.assert_close(own.terms(q, qdot)[2], 2 * G0)  # back to the energy unit, now 1.0
+    with pytest.raises(ValueError, match="potential_scale must be > 0 or None"):
+        own.potential_scale = -1.0
 
 
 def _states(n, batch=32):

@@ -1,4 +1,5 @@
 """Bad input, diverging simulations and NaN losses: each fails loudly or is handled, never silently."""
+import math
 import sys
 from functools import partial
 
@@ -163,6 +164,26 @@ def test_the_collection_noise_is_capped_where_the_excitation_backed_off():
     assert torch.allclose(tight.noise.sigma_init, torch.tensor(tight.excitation_sigma, dtype=torch.float32))
     assert (tight.noise.sigma_init < 30.0).all()
     assert tight.state_dict()["excitation_sigma"] == tight.excitation_sigma
+
+
+def test_the_identification_sets_the_potential_unit_from_the_typical_force_and_a_resume_restores_it():
+    def trainer_for(unit):
+        torch.manual_seed(0)
+        make = partial(PlanarArmEnv, 2, "sine", lengths=[0.5, 0.5], torque_limit=30.0, batch_size=8,
+                       max_tracking_error=1.0)
+        return _trainer(make(), DeLaN(2, hidden_sizes=(8,)), updates_per_iteration=2, sigma=[4.5, 4.5],
+                        calibrate=True, potential_unit=unit, identification=partial(_excite, make(), [4.5, 4.5]))
+
+    force, energy = trainer_for("force"), trainer_for("energy")
+    force._identify(), energy._identify()
+    typical = math.exp(sum(math.log(f) for f in force.scales["force_scale"]) / 2)
+    assert force.controller.model.potential_scale == pytest.approx(typical) == force.scales["potential_scale"]
+    assert energy.controller.model.potential_scale is None and energy.scales["potential_scale"] is None
+    resumed = trainer_for("force")
+    resumed.load_state_dict(force.state_dict())
+    assert resumed.controller.model.potential_scale == pytest.approx(typical)
+    with pytest.raises(ValueError, match="potential_unit: expected one of"):
+        trainer_for("gravity")
 
 
 def test_diverging_episodes_are_dropped_counted_and_training_goes_on():

@@ -141,7 +141,7 @@ def test_api_doc_examples_run():
 def test_tiny_crazyflie_run_writes_outputs(tmp_path):
     _run(tmp_path, "+env=crazyflie", "collector.total_frames=1200", "collector.iterations=2", "env.num_workers=1",
            "algo.updates_per_iteration=3", "env.test_trajectories=[agile_sine]", "algo.ablations=[modelfree]",
-           "logger=none", "progress=false")
+           "algo.potential_unit=force", "logger=none", "progress=false")
     result = json.loads((tmp_path / "eval.json").read_text())
     assert result["env"] == "crazyflie" and result["samples"] == 1200 and set(result["ablations"]) == {"modelfree"}
     assert (tmp_path / "tracking.png").exists() and (tmp_path / "checkpoint.pt").exists()
@@ -149,6 +149,9 @@ def test_tiny_crazyflie_run_writes_outputs(tmp_path):
     # the energy unit comes from the identification phase, not from the URDF: within 3x of the drone's ~1.4e-5 kg m^2
     assert controller.model.energy_scale == pytest.approx(result["scales"]["inertia_scale"])
     assert 5e-6 < controller.model.energy_scale < 5e-5
+    # the potential's own unit, the identified typical force, travels with the checkpoint
+    assert controller.model.potential_scale == pytest.approx(result["scales"]["potential_scale"])
+    assert controller.model.potential_scale > 10 * controller.model.energy_scale
 
 
 def test_two_collection_processes_collect_the_exact_budget():

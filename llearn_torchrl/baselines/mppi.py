@@ -35,6 +35,7 @@ from llearn_torchrl.objectives.delan_loss import DeLaNLoss
 from llearn_torchrl.planning import LagrangianWorldModel, MPPIPolicy
 from llearn_torchrl.trainers.factories import make_controller, make_lr_scheduler, make_model, make_optimizer
 from llearn_torchrl.trainers.identification import ConstantInertia, estimate_scales, excite
+from llearn_torchrl.trainers.identification import potential_unit as potential_unit_of  # the argument's name is taken
 
 WORLD_MODELS = ("delan", "mlp")
 #: what the fits read of a transition (identification, collection and validation steps alike)
@@ -81,14 +82,17 @@ def build_mppi(*, task: TrackingTask, roles: dict, env: TrackingEnvBase, total_f
                iterations: int = 2, num_envs: int = 8, identification_fraction: float = 0.04,
                noise_fraction: float = 0.05, collection_max_tracking_error: float | None = 1.0,
                model: dict | None = None, optim: dict | None = None, updates_per_iteration: int = 500,
-               batch_size: int = 512, planner: dict | None = None, store_validation: bool = False):
+               batch_size: int = 512, planner: dict | None = None, store_validation: bool = False,
+               potential_unit: str = "energy"):
     """Learn a world model within ``total_frames`` plant steps and return ``(MPPIPolicy, summary)`` (see the module).
 
     ``model``: the DeLaN's (:func:`~llearn_torchrl.trainers.make_model`) or the MLP's ``hidden_sizes`` and
     ``activation``; ``optim``: ``lr``, ``warmup_updates``, ``final_lr_fraction`` (the same for both models);
     ``planner``: ``horizon``, ``optim_steps``, ``num_candidates``, ``top_k``, ``temperature``, ``integrator``,
     ``substeps``, ``weights`` and ``action_scale_fraction`` (force per unit action, as a share of the limits);
-    ``store_validation``: fit on the validation rollouts too (they are counted either way).
+    ``store_validation``: fit on the validation rollouts too (they are counted either way); ``potential_unit``: the
+    DeLaN's potential unit, as ``algo.potential_unit`` of L-Learning
+    (:func:`~llearn_torchrl.trainers.identification.potential_unit`).
     """
     if world_model not in WORLD_MODELS:
         raise ValueError(f"algo.build.world_model: expected one of {list(WORLD_MODELS)}, got {world_model!r}.")
@@ -113,7 +117,8 @@ def build_mppi(*, task: TrackingTask, roles: dict, env: TrackingEnvBase, total_f
     prior = make_controller(ModelFree(n), env, **gains, alpha=alpha)
     # 2. the model and its loss
     if world_model == "delan":
-        net = make_model(n, angular=task.angular, energy_scale=scales["inertia_scale"], **model)
+        net = make_model(n, angular=task.angular, energy_scale=scales["inertia_scale"],
+                         potential_scale=potential_unit_of(scales, potential_unit), **model)
         loss = DeLaNLoss(net, control_dt=dt, force_scale=torch.tensor(scales["force_scale"]))
         loss.set_keys(action=("next", "u_applied"))
         objective = lambda batch: loss(batch)["loss_delan"]  # noqa: E731

@@ -65,8 +65,9 @@ class DeLaN(LagrangianSystem):
             (times the learned factor, if any), where eq. (9) has one unit :math:`s` for both energies. ``None``: the
             paper's single unit. Inertia and gravity differ in scale by the plant's :math:`g / l`: on a 3-link arm
             whose identified inertia unit is 0.2 kg m^2, a 30 N m gravity torque asks the potential network for
-            outputs of ~150, which Adam at lr 0.01 reaches slowly; in the typical force's unit it is ~3 (section
-            ``potential-unit`` of docs/results.md).
+            outputs of ~150, which Adam reaches slowly; in the typical force's unit (~10 N m) it is ~3. Offline,
+            on inertia-shaped data, that took the held-out torque error from 11 % to 0.6 % on 3 links and from 47 %
+            to 1.2 % on 5 (section ``chain-fit`` of docs/results.md).
 
     Examples:
         >>> import torch
