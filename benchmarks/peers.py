@@ -4,8 +4,8 @@ Each (method, budget, seed) is one real run of ``python -m llearn_torchrl.train`
 process; its eval.json is cached as ``benchmarks/results/peers/ENV/METHOD-T-sS.json`` (T: the requested
 ``collector.total_frames``), so a sweep is resumable: a rerun skips the cached runs (``--rerun`` forces them). The
 oracle row is ``algo=oracle``: the same eq. (19) law with its own gain rule on the true model. L-Learning at the
-protocol budget is read from issue 7's ``protocol-ENV.json`` at render time instead of being run again (planar has
-none: L-Learning runs here). The untrained-DeLaN and black-box-MLP rows are the ablations those L-Learning runs carry
+protocol budget is read from ``protocol.py``'s ``protocol-ENV.json`` at render time instead of being run again (planar:
+``protocol-planar3.json``). The untrained-DeLaN and black-box-MLP rows are the ablations those L-Learning runs carry
 (scored with their final gains); a reference discriminates when the oracle is >= 3x better than the model-free row.
 
     python benchmarks/peers.py --env arm2dof             # the sweep of PLANS["arm2dof"], 3 seeds
@@ -93,9 +93,10 @@ PLANS = {
                    quick=False),  # the arm's budget: a planner step per plant step is slow here
         ],
     },
-    # The planar 3-link arm: no protocol-planar.json, so L-Learning runs here, with its ablation rows.
+    # The planar 3-link arm: L-Learning's runs at 10,000 steps, with their ablation rows, are protocol-planar3.json's
     "planar": {
-        "protocol_budget": None,
+        "protocol_budget": 10000,
+        "protocol_env": "planar3",
         "env_overrides": ("env.n_links=3",),
         "methods": [
             Method("oracle", "oracle (true model, its own gains)", ("algo=oracle",), (10000,)),
@@ -103,7 +104,7 @@ PLANS = {
             Method("sysid", "least-squares SysID (structure known)",
                    ("algo=sysid", "algo.build.identification_fraction=1.0"), (25, 100, 1000)),
             Method("adaptive", "Slotine-Li adaptive (structure known)", ("algo=adaptive",), (10000,)),
-            Method("llearn", "**L-Learning**", ("algo=llearn",), (10000,)),
+            Method("llearn", "**L-Learning**", _LLEARN, (10000,)),
             _FIT4X,
             Method("llearn-fit4x-mix", "L-Learning, 4x updates, trained on random_mix",
                    (*_FIT4X.overrides, "env.train_trajectory=random_mix"), (10000,), quick=False),
@@ -461,11 +462,11 @@ def render(env: str, quick: bool) -> str:
     runs = load_cache(env, quick)
     notes = []
     if not quick and plan["protocol_budget"] is not None:
-        reused, source = protocol_runs(env, plan["protocol_budget"])
+        reused, source = protocol_runs(plan.get("protocol_env", env), plan["protocol_budget"])
         if reused:
             runs.setdefault("llearn", {})[plan["protocol_budget"]] = reused
             notes.append(f"L-Learning at T = {plan['protocol_budget']}: the {len(reused)} runs of {source} "
-                         "(issue 7's protocol table), not run again here.")
+                         "(the protocol table), not run again here.")
         else:
             notes.append(f"L-Learning at T = {plan['protocol_budget']}: not included ({source}).")
     if "oracle" not in runs:

@@ -8,6 +8,8 @@ which test references discriminate (oracle >= 3x better than model-free in RMSE)
     python benchmarks/protocol.py --env arm2dof            # 3 seeds, 10,000 plant steps
     python benchmarks/protocol.py --env crazyflie          # 3 seeds, 100,000 plant steps
     python benchmarks/protocol.py --env iiwa               # 3 seeds, 50,000 plant steps (issue 8's bar)
+    python benchmarks/protocol.py --env planar3            # the 3-link planar arm, 10,000 plant steps (issue 8)
+    python benchmarks/protocol.py --env planar5            # the 5-link planar arm, 20,000 plant steps (issue 8)
     python benchmarks/protocol.py --env arm2dof --quick    # 1 seed, 2,000 steps: a smoke check of the script
 """
 from __future__ import annotations
@@ -26,7 +28,13 @@ LABELS = {"oracle": "oracle (true model)", "modelfree": "model-free (D = C = G =
           "mlp": "black-box MLP", "llearn": "**L-Learning**"}
 # issue 7's acceptance: RMSE and ITAE ratios to the same-gains oracle on every test reference, gap closed on the
 # discriminating ones; issue 8's for the iiwa: RMSE <= 1.5x the oracle's on its test suite
-ACCEPT = {"arm2dof": {"rmse": 1.3, "itae": 2.0, "gap": 0.8}, "crazyflie": {"gap": 0.8}, "iiwa": {"rmse": 1.5}}
+# and for the planar arms RMSE <= 1.5x and ITAE <= 3x on every test reference
+ACCEPT = {"arm2dof": {"rmse": 1.3, "itae": 2.0, "gap": 0.8}, "crazyflie": {"gap": 0.8}, "iiwa": {"rmse": 1.5},
+          "planar3": {"rmse": 1.5, "itae": 3.0}, "planar5": {"rmse": 1.5, "itae": 3.0}}
+# each table's command line: the shipped env, and issue 8's size and budget for the planar arms
+ENV_ARGS = {"planar3": ["+env=planar", "env.n_links=3"],
+            "planar5": ["+env=planar", "env.n_links=5", "collector.total_frames=20000"]}
+ISSUE = {"arm2dof": "issue 7", "crazyflie": "issue 7"}
 DISCRIMINATES = 3.0
 
 
@@ -65,7 +73,8 @@ def main() -> None:
         args.seeds = [0]
         extra += ["collector.total_frames=2000", "collector.iterations=2", "algo.updates_per_iteration=20"]
     tmp = Path(tempfile.mkdtemp(prefix=f"protocol-{args.env}-"))
-    runs = [run_training([f"+env={args.env}", f"seed={s}", "logger=none", "progress=false", "plot=false", *extra],
+    env_args = ENV_ARGS.get(args.env, [f"+env={args.env}"])
+    runs = [run_training([*env_args, f"seed={s}", "logger=none", "progress=false", "plot=false", *extra],
                          tmp / f"seed{s}") for s in args.seeds]
     stability = [json.loads((tmp / f"seed{s}" / "stability.json").read_text()) for s in args.seeds]
     refs = runs[0]["test_trajectories"]
@@ -76,7 +85,7 @@ def main() -> None:
             "stability": stability}
     first = runs[0]
     lines = [
-        f"## The split protocol: {args.env} ({'issue 8' if args.env == 'iiwa' else 'issue 7'})", "",
+        f"## The split protocol: {args.env} ({ISSUE.get(args.env, 'issue 8')})", "",
         f"Command: `{data['command']}` — {data['date']} — {data['machine']}.",
         f"Seeds {args.seeds}; budget {first['samples']} plant steps per run, every one counted: "
         f"{first['identification_steps']} identification, {first['collected']} collected, "

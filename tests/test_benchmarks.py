@@ -179,6 +179,21 @@ def test_peer_tables_find_the_steps_to_the_oracle_from_a_cache(tmp_path, monkeyp
     assert "L-Learning at T = 10000: the 3 runs of `python benchmarks/protocol.py --env arm2dof` (today)" in page
 
 
+def test_the_planar_peers_table_reads_l_learning_from_the_planar3_protocol_runs(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import _report
+    import peers
+
+    monkeypatch.setattr(_report, "RESULTS_DIR", tmp_path)
+    plan = peers.PLANS["planar"]
+    assert "llearn" in plan["methods"][4].key and "algo.ablations=[]" in plan["methods"][4].overrides
+    runs = [{"env": "planar", "seed": s, "samples": n, "test": {}} for s, n in ((0, 10000), (1, 10000), (2, 2000))]
+    (tmp_path / "protocol-planar3.json").write_text(json.dumps(
+        {"command": "python benchmarks/protocol.py --env planar3", "date": "today", "runs": runs}))
+    reused, source = peers.protocol_runs(plan["protocol_env"], plan["protocol_budget"])
+    assert [r["seed"] for r in reused] == [0, 1] and source == "`python benchmarks/protocol.py --env planar3` (today)"
+
+
 def test_fit_budget_refits_a_planar_log_and_reports_torque_errors_and_ratios(tmp_path, monkeypatch, capsys):
     from llearn_torchrl.data import dataset_from_rollout, save_dataset
     from llearn_torchrl.envs.planar import PlanarArm, PlanarArmEnv
