@@ -152,14 +152,17 @@ def test_excitation_backs_off_the_light_joint_most_until_the_bursts_stay_in_boun
 
 def test_the_collection_noise_is_capped_where_the_excitation_backed_off():
     """An identification that had to back off caps the force noise I_0 per joint at the std it ended with."""
-    def trainer_for(masses, sigma):
+    def trainer_for(masses, sigma, inertia=False):
         make = partial(PlanarArmEnv, 2, "sine", masses=masses, lengths=[0.5, 0.5], torque_limit=30.0, batch_size=8,
                        max_tracking_error=1.0)
-        return _trainer(make(), DeLaN(2, hidden_sizes=(8,)), updates_per_iteration=2, sigma=[sigma, sigma],
+        model = DeLaN(2, hidden_sizes=(8,))
+        return _trainer(make(), model, updates_per_iteration=2, sigma=[sigma, sigma], inertia=model if inertia else None,
                         calibrate=True, identification=partial(_excite, make(), [sigma, sigma]))
 
-    tight, loose = trainer_for([1.0, 0.02], 30.0), trainer_for([1.0, 1.0], 4.5)
-    tight._identify(), loose._identify()
+    tight, loose, shaped = trainer_for([1.0, 0.02], 30.0), trainer_for([1.0, 1.0], 4.5), trainer_for([1.0, 0.02], 30.0, True)
+    tight._identify(), loose._identify(), shaped._identify()
+    # an inertia-shaped noise's I_0 (an acceleration) is left alone; where the excitation ended is recorded all the same
+    assert shaped.excitation_sigma == tight.excitation_sigma and (shaped.noise.sigma_init == 30.0).all()
     assert loose.excitation_sigma is None and (loose.noise.sigma_init == 4.5).all()
     assert torch.allclose(tight.noise.sigma_init, torch.tensor(tight.excitation_sigma, dtype=torch.float32))
     assert (tight.noise.sigma_init < 30.0).all()

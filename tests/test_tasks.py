@@ -96,7 +96,9 @@ def test_the_iiwa_from_the_command(tmp_path):
                          # a fixed 300 updates per round at the former lr 0.003: this test is about identification (at
                          # lr 0.01, 300 updates leave a model whose validation rollouts diverge on this plant)
                          "algo.fit_tolerance=null", "algo.optim.lr=0.003",
-                         "logger=none", "plot=false", "progress=false")
+                         # force noise: what is capped where the excitation ended (an inertia-shaped one is sized
+                         # from the model instead)
+                         "algo.noise_shape=force", "logger=none", "plot=false", "progress=false")
     limit_share = 0.15 * 300.0
     assert run["identification_steps"] == 240 and max(run["excitation_sigma"]) > 0.5 * limit_share  # shoulder
     assert run["excitation_sigma"][-1] < 0.01 * limit_share  # the wrist, 1e-3 kg m^2

@@ -336,18 +336,21 @@ class LLearningTrainer:
     def _noise_from_excitation(self, data: TensorDictBase) -> None:
         """Where the excitation backed off (:func:`~llearn_torchrl.trainers.identification.excite`), the limits
         misjudged the plant: the collection's force noise ``I_0`` is capped per coordinate at the std the excitation
-        ended with (an inertia-shaped noise, whose ``I_0`` is an acceleration from the model, is left alone)."""
-        if self.noise is None or self.noise.inertia is not None or "excitation_sigma" not in data.keys():
+        ended with (an inertia-shaped noise, whose ``I_0`` is an acceleration from the model, is left alone; where
+        the excitation ended is recorded either way, ``excitation_sigma``)."""
+        if self.noise is None or "excitation_sigma" not in data.keys():
             return
         used = data["excitation_sigma"].reshape(-1, self.controller.n_dof)
         first, last = used[0], used.amin(0)
         if (last < first).any():
+            self.excitation_sigma = last.tolist()
+            if self.noise.inertia is not None:
+                return
             capped = torch.minimum(self.noise.sigma_init, last.to(self.noise.sigma_init))
             if capped.shape == self.noise.sigma_init.shape:
                 self.noise.sigma_init.copy_(capped)  # in place: the collector's workers receive it with the weights
             else:  # a scalar I_0 becomes one per coordinate (in this process; train.py passes one per coordinate)
                 self.noise.sigma_init = capped
-            self.excitation_sigma = last.tolist()
 
     def _sink(self, data: TensorDictBase) -> None:
         if self.transition_sink is not None:

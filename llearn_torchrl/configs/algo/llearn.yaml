@@ -39,11 +39,12 @@ gains:                   # protocol=split, controller.Lambda/H null: the gain ru
                          # on the Crazyflie's 1 rad attitudes that softened H 4x and raised the validation RMSE from
                          # 0.0019 to 0.0029, seed 0; 0.5 let half the states exceed it)
 noise_fraction: 0.15     # I_0 = this share of each actuator limit (noise.sigma_init null)
-noise_shape: force       # force: N(0, I_0^2) on the force (Algorithm 1) | inertia: D-hat(q) N(0, I_0^2), I_0 an
+noise_shape: inertia     # force: N(0, I_0^2) on the force (Algorithm 1) | inertia: D-hat(q) N(0, I_0^2), I_0 an
                          # acceleration re-derived from the learned model after every update round so that no joint's
                          # force noise exceeds noise_fraction of its limit (modules/exploration.py); the
-                         # identification phase excites with force noise either way
-potential_unit: energy   # the DeLaN's potential unit, set by the identification: energy (eq. 9's one unit for both
+                         # identification phase excites with force noise either way. inertia with potential_unit=force
+                         # chosen on validation, unused seeds (docs/results.md, potential-unit-inertia-selection: 0.814)
+potential_unit: force    # the DeLaN's potential unit, set by the identification: energy (eq. 9's one unit for both
                          # energies) | force (the identified typical force: DeLaN's potential_scale)
 identification_fraction: 0.04  # share of the budget spent on open-loop excitation before iteration 1, which sets
                                # the energy and force scales (env.inertia_scale / force_scale null)

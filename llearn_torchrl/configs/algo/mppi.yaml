@@ -18,7 +18,7 @@ build:
   updates_per_iteration: 1000
   batch_size: 512
   store_validation: false  # fit on the validation rollouts too (counted either way), as algo.store_validation
-  potential_unit: energy   # the DeLaN's potential unit (world_model=delan), as L-Learning's algo.potential_unit
+  potential_unit: force    # the DeLaN's potential unit (world_model=delan): L-Learning's default (algo.potential_unit)
   model:                 # the DeLaN's (make_model) or the MLP's settings
     hidden_sizes: [64, 64]
     activation: tanh
