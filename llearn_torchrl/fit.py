@@ -174,7 +174,7 @@ def fit_model(
     diagonal_min: float = 0.1,
     energy_scale: float | None = None,
     learn_energy_scale: bool = False,
-    potential_unit: str = "energy",
+    potential_unit: str = "force",
     force_scale: float | Sequence[float] | None = None,
     lr: float = 3e-3,
     warmup_updates: int | None = None,
@@ -205,8 +205,8 @@ def fit_model(
             (:func:`make_model`).
         angular: which coordinates are angles; ``None`` takes ``metadata["angular"]`` or else all ``True``.
         energy_scale, force_scale: ``None`` estimates them from the training episodes (:func:`estimate_scales`).
-        potential_unit: the DeLaN's potential unit, ``"energy"`` (eq. 9's one unit) or ``"force"`` (the geometric mean
-            of ``force_scale``), as ``algo.potential_unit`` online
+        potential_unit: the DeLaN's potential unit, ``"force"`` (the geometric mean of ``force_scale``; the default,
+            as ``algo.potential_unit`` online) or ``"energy"`` (eq. 9's one unit)
             (:func:`~llearn_torchrl.trainers.identification.potential_unit`).
         lr, warmup_updates, final_lr_fraction, weight_decay, grad_clip: the optimiser; ``warmup_updates=None`` is
             ``min(300, updates // 10)``.

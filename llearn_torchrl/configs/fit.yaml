@@ -30,7 +30,7 @@ model:                 # DeLaN, eq. (9); the defaults of configs/algo/llearn.yam
   diagonal_min: 0.1
   energy_scale: null   # typical inertia (DeLaN's energy unit); null = estimated from the data (fit.estimate_scales)
   learn_energy_scale: false  # learn a factor on that unit (DeLaN's docstring)
-  potential_unit: energy  # the potential's unit: energy (eq. 9's one unit) | force (the typical force; algo.potential_unit)
+  potential_unit: force   # the potential's unit: force (the typical force, as algo.potential_unit) | energy (eq. 9's)
 
 force_scale: null      # per-coordinate unit of the loss's force error; null = RMS of tau per coordinate
 
