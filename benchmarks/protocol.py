@@ -56,6 +56,26 @@ def _validation_data(runs: list[dict]) -> str:
     return "its rollouts fitted on too" if fitted.pop() else "its rollouts counted but held out of the fit"
 
 
+def runaway(runs: list[dict]) -> dict:
+    """Issue 8's "no runaway": per seed, the iterations after the first whose mean validation RMSE is not finite (a
+    validation rollout diverged); ``None`` for a run made before ``validation_history`` was recorded."""
+    return {int(r["seed"]): None if "validation_history" not in r else
+            [k for k, v in enumerate(r["validation_history"], start=1) if k > 1 and not math.isfinite(v)] for r in runs}
+
+
+def runaway_line(found: dict) -> str:
+    recorded = {s: its for s, its in found.items() if its is not None}
+    if not recorded:
+        return "No runaway: not recorded (runs made before `validation_history` existed)."
+    bad = {s: its for s, its in recorded.items() if its}
+    verdict = ("no validation rollout diverged after the first iteration on any seed" if not bad else
+               "validation diverged after the first iteration: " + "; ".join(
+                   f"seed {s} at iterations {its}" for s, its in bad.items()))
+    missing = sorted(set(found) - set(recorded))
+    return (f"No runaway (issue 8, from each run's `validation_history`): {verdict}"
+            + (f" (not recorded for seeds {missing})" if missing else "") + ".")
+
+
 def _median(values: list[float]) -> float:
     finite = [v for v in values if math.isfinite(v)]
     return statistics.median(finite) if len(finite) == len(values) else math.inf
@@ -148,6 +168,8 @@ def main() -> None:
                       f"{st['steps_above_floor']} steps above the floor (true model: "
                       f"{st['true_model_v_decrease_share']:.0%}), D-hat eigenvalues {st['min_eig_mass_matrix']:.3g} to "
                       f"{st['max_eig_mass_matrix']:.3g}" for s, st in zip(args.seeds, stability)) + "."]
+    summary["runaway"] = runaway(runs)
+    lines += ["", runaway_line(summary["runaway"])]
     data["summary"] = summary
     write_section(section, "\n".join(lines), data)
     print("\n".join(lines))

@@ -558,7 +558,7 @@ def _save_rollout(result, names, out_dir: Path) -> None:
 _SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "validation_fitted", "iterations", "iteration",
                  "updates", "collected",
                  "validation_steps", "identification_steps", "selected_iteration", "excitation_sigma",
-                 "extra_update_chunks",
+                 "extra_update_chunks", "validation_history",
                  # algo=sysid / adaptive (llearn_torchrl/baselines): the fit and the adaptation rate chosen
                  "parameters", "least_squares_physical", "fit_relative_residual", "fit_rank", "adaptation_rate",
                  "validation_rates",

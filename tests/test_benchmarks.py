@@ -179,6 +179,21 @@ def test_peer_tables_find_the_steps_to_the_oracle_from_a_cache(tmp_path, monkeyp
     assert "L-Learning at T = 10000: the 3 runs of `python benchmarks/protocol.py --env arm2dof` (today)" in page
 
 
+def test_the_protocol_table_reports_validation_runaways_after_the_first_iteration(monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import protocol
+
+    runs = [{"seed": 0, "validation_history": [math.inf, 0.1, 0.05]}, {"seed": 1, "validation_history": [0.2, math.inf]},
+            {"seed": 2}]
+    found = protocol.runaway(runs)
+    assert found == {0: [], 1: [2], 2: None}  # a diverged first iteration is not a runaway
+    assert protocol.runaway_line(found) == ("No runaway (issue 8, from each run's `validation_history`): validation "
+                                            "diverged after the first iteration: seed 1 at iterations [2] (not "
+                                            "recorded for seeds [2]).")
+    assert "on any seed." in protocol.runaway_line(protocol.runaway(runs[:1]))
+    assert protocol.runaway_line({0: None}).endswith("not recorded (runs made before `validation_history` existed).")
+
+
 def test_the_planar_peers_table_reads_l_learning_from_the_planar3_protocol_runs(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
     import _report

@@ -199,6 +199,7 @@ def test_diverging_episodes_are_dropped_counted_and_training_goes_on():
     # every collected step is either stored or dropped and counted; the validation rollouts stay held out
     assert summary["transitions_stored"] + summary["diverged_transitions"] == summary["collected"]
     assert summary["validation_fitted"] is False
+    assert len(summary["validation_history"]) == summary["iterations"] == 2
 
 
 def test_validation_rollouts_join_the_fit_only_when_asked():

@@ -144,6 +144,7 @@ def test_tiny_crazyflie_run_writes_outputs(tmp_path):
            "algo.potential_unit=force", "logger=none", "progress=false")
     result = json.loads((tmp_path / "eval.json").read_text())
     assert result["env"] == "crazyflie" and result["samples"] == 1200 and set(result["ablations"]) == {"modelfree"}
+    assert len(result["validation_history"]) == result["iterations"] == 2
     assert (tmp_path / "tracking.png").exists() and (tmp_path / "checkpoint.pt").exists()
     controller, _ = load_controller(tmp_path / "checkpoint.pt", env="crazyflie")
     # the energy unit comes from the identification phase, not from the URDF: within 3x of the drone's ~1.4e-5 kg m^2

@@ -435,6 +435,8 @@ class LLearningTrainer:
             "transitions_stored": len(self.replay_buffer), "validation_fitted": self.store_validation,
             "iterations": self.iteration, "updates": self.updates,
             "extra_update_chunks": self.extra_update_chunks, "selected_iteration": self.best["iteration"],
+            # issue 8's "no runaway": the mean validation RMSE of every iteration (inf where a rollout diverged)
+            "validation_history": [float(h["rmse"]) for h in self.history],
             "train_time_s": times.get("collect", 0.0) + times.get("train", 0.0),
             "time_collect_s": times.get("collect", 0.0), "time_update_s": times.get("train", 0.0),
             "time_eval_s": times.get("eval", 0.0), **({"scales": self.scales} if self.scales else {}),
