@@ -56,9 +56,10 @@ class Method:
 _LLEARN = ("algo=llearn", "algo.ablations=[]")
 # L-Learning with a larger fitting budget (issue 8: the planar 3-link fit was under-trained at 1,000 updates per
 # iteration and lr 0.003, the default then); the same plant steps, not the default recipe: a fixed 4000 per round (no
-# fit tolerance, as when its runs were made)
-_FIT4X = Method("llearn-fit4x", "L-Learning, 4x updates (4000 per iteration, lr 0.01)",
-                ("algo=llearn", "algo.optim.lr=0.01", "algo.updates_per_iteration=4000", "algo.fit_tolerance=null"),
+# fit tolerance), force noise and one energy unit, the recipe when its runs were made
+_FIT4X = Method("llearn-fit4x", "L-Learning, 4x updates (4000 per iteration, lr 0.01; force noise, one energy unit)",
+                ("algo=llearn", "algo.optim.lr=0.01", "algo.updates_per_iteration=4000", "algo.fit_tolerance=null",
+                 "algo.noise_shape=force", "algo.potential_unit=energy"),
                 (10000,), quick=False)
 PLANS = {
     "arm2dof": {
@@ -106,7 +107,7 @@ PLANS = {
             Method("adaptive", "Slotine-Li adaptive (structure known)", ("algo=adaptive",), (10000,)),
             Method("llearn", "**L-Learning**", _LLEARN, (10000,)),
             _FIT4X,
-            Method("llearn-fit4x-mix", "L-Learning, 4x updates, trained on random_mix",
+            Method("llearn-fit4x-mix", "L-Learning, 4x updates, trained on random_mix (force noise, one energy unit)",
                    (*_FIT4X.overrides, "env.train_trajectory=random_mix"), (10000,), quick=False),
             Method("mppi-delan", "MPPI on DeLaN", ("algo=mppi", "algo.build.world_model=delan"), (10000,),
                    quick=False),
