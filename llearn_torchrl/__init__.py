@@ -76,6 +76,7 @@ from llearn_torchrl.trainers import (
     make_noise,
     make_optimizer,
     make_replay_buffer,
+    potential_unit,
 )
 
 __version__ = "0.1.0"
@@ -92,6 +93,6 @@ __all__ = [
     "evaluate_controllers", "evaluate_suite", "evaluate_tracking", "excite", "inertia_noise_scale", "load_controller",
     "load_dataset", "lyapunov_gains",
     "make_collector", "make_controller", "make_lr_scheduler", "make_model", "make_noise", "make_optimizer",
-    "make_replay_buffer", "random_spline", "save_dataset", "split_episodes", "stability_report", "tracking_metrics",
-    "tracking_rollout",
+    "make_replay_buffer", "potential_unit", "random_spline", "save_dataset", "split_episodes", "stability_report",
+    "tracking_metrics", "tracking_rollout",
 ]
