@@ -107,9 +107,11 @@ class DeLaN(LagrangianSystem):
         # are synced, never its attributes, so a unit set after they started (the identification's) reaches them only
         # this way. Not persistent: checkpoints keep it in the model's kwargs, as before
         self.register_buffer("_energy_scale", torch.ones((), dtype=torch.float64), persistent=False)
-        self.energy_scale = energy_scale  # the property's setter checks it
-        # 0 means "the energy unit" (the paper's single unit); a buffer for the same reason as _energy_scale
+        # 0 means "the energy unit" (the paper's single unit); buffers for the same reason as _energy_scale. The
+        # ratio s_P / s_0 is kept up to date by both setters, so the hot paths pay one multiplication for it
         self.register_buffer("_potential_scale", torch.zeros((), dtype=torch.float64), persistent=False)
+        self.register_buffer("_ratio", torch.ones((), dtype=torch.float64), persistent=False)
+        self.energy_scale = energy_scale  # the property's setter checks it
         self.potential_scale = potential_scale
         self.learn_energy_scale = bool(learn_energy_scale)
         if self.learn_energy_scale:
@@ -222,6 +224,7 @@ class DeLaN(LagrangianSystem):
         if not float(value) > 0:
             raise ValueError(f"DeLaN: energy_scale must be > 0, got {value}.")
         self._energy_scale.fill_(float(value))
+        self._refresh_ratio()
 
     @property
     def potential_scale(self) -> float | None:
@@ -234,11 +237,15 @@ class DeLaN(LagrangianSystem):
         if value is not None and not float(value) > 0:
             raise ValueError(f"DeLaN: potential_scale must be > 0 or None, got {value}.")
         self._potential_scale.fill_(0.0 if value is None else float(value))
+        self._refresh_ratio()
+
+    def _refresh_ratio(self) -> None:
+        own = float(self._potential_scale)
+        self._ratio.fill_(own / float(self._energy_scale) if own > 0 else 1.0)
 
     def _potential_ratio(self) -> torch.Tensor:
         """:math:`s_P / s_0`: the potential network's output in the energy unit (1 without a unit of its own)."""
-        unset = self._potential_scale <= 0
-        return torch.where(unset, torch.ones_like(self._potential_scale), self._potential_scale / self._energy_scale)
+        return self._ratio
 
     def scale(self) -> torch.Tensor:
         """The energy unit in use: ``energy_scale``, times the learned factor with ``learn_energy_scale`` (a 0-dim
