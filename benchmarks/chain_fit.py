@@ -111,7 +111,7 @@ def write(rows: list[dict], updates: int) -> None:
         "| links | noise | energy unit | potential unit | samples | unit at the end | train error | held-out error |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    lines += [f"| {r['links']} | {r['noise']} | {r['unit']} | {r.get('potential', 'energy')} | {r['samples']} | "
+    lines += [f"| {r['links']} | {r['noise']} | {r['unit']} | {r['potential']} | {r['samples']} | "
               f"{r['energy_scale']:.3g} | {r['train']:.3g} | {r['test']:.3g} |" for r in rows]
     write_section("chain-fit", "\n".join(lines), {"rows": rows, "updates": updates, "machine": machine(),
                                                   "date": stamp()})

@@ -240,12 +240,10 @@ class DeLaN(LagrangianSystem):
         self._refresh_ratio()
 
     def _refresh_ratio(self) -> None:
+        """``_ratio`` = :math:`s_P / s_0`, the potential network's output in the energy unit (1 without a unit of its
+        own)."""
         own = float(self._potential_scale)
         self._ratio.fill_(own / float(self._energy_scale) if own > 0 else 1.0)
-
-    def _potential_ratio(self) -> torch.Tensor:
-        """:math:`s_P / s_0`: the potential network's output in the energy unit (1 without a unit of its own)."""
-        return self._ratio
 
     def scale(self) -> torch.Tensor:
         """The energy unit in use: ``energy_scale``, times the learned factor with ``learn_energy_scale`` (a 0-dim
@@ -264,7 +262,7 @@ class DeLaN(LagrangianSystem):
     def potential(self, q: torch.Tensor) -> torch.Tensor:
         r"""Potential energy :math:`\hat P_\xi(q)`, ``[*B]``."""
         out = self._run(self.potential_net, self._features(q, False)[0], None)[0].squeeze(-1)
-        return self.scale() * self._potential_ratio() * out
+        return self.scale() * self._ratio * out
 
     def lagrangian(self, q: torch.Tensor, qdot: torch.Tensor) -> torch.Tensor:
         r""":math:`\hat L = \tfrac12 \dot q^\top \hat D(q) \dot q - \hat P(q)` (eq. 9), ``[*B]``.
@@ -278,7 +276,7 @@ class DeLaN(LagrangianSystem):
         v = (qdot.unsqueeze(-2) @ R).squeeze(-2)  # (R^T qdot)^T
         potential = self._run(self.potential_net, x, None)[0].squeeze(-1)
         kinetic = 0.5 * (v.square().sum(-1) + self.epsilon * qdot.square().sum(-1))
-        return self.scale() * (kinetic - self._potential_ratio() * potential)
+        return self.scale() * (kinetic - self._ratio * potential)
 
     def terms(self, q: torch.Tensor, qdot: torch.Tensor):
         r"""Structured path: ``(D, C, G)`` of eq. (4) from the networks' forward-mode Jacobians.
@@ -300,7 +298,7 @@ class DeLaN(LagrangianSystem):
         M = (dD @ qdot.unsqueeze(-1)).squeeze(-1).movedim(0, -2)  # M[..., a, c] = (dD_a qdot)_c
         C = 0.5 * (D_dot + M.transpose(-1, -2) - M)
         _, jP = self._run(self.potential_net, x, jx, value=False)
-        return D, C, (scale * self._potential_ratio()) * jP.squeeze(-1).movedim(0, -1)
+        return D, C, (scale * self._ratio) * jP.squeeze(-1).movedim(0, -1)
 
     def inverse_dynamics(self, q, qdot, qddot, method: str = "structured") -> torch.Tensor:
         r"""The generalised force :math:`\hat u` that produces ``qddot`` at ``(q, qdot)`` (eq. 11).
@@ -345,7 +343,7 @@ class DeLaN(LagrangianSystem):
         self._run(self.potential_net, x, None, value=False, slopes=p_slopes)
         # one pull-back to the features for both networks: grad (qdot^T R v) - grad P_net
         g_x = self._pullback(self.mass_net, slopes, g_raw) - self._pullback(
-            self.potential_net, p_slopes, self._potential_ratio().to(x).expand(*x.shape[:-1], 1))
+            self.potential_net, p_slopes, self._ratio.to(x).expand(*x.shape[:-1], 1))
         n_a = qa.shape[-1]
         g_a = g_x[..., :n_a] * ca - g_x[..., n_a:2 * n_a] * sa
         grad_q = g_a @ self._select_angular.to(q.dtype).T + g_x[..., 2 * n_a:] @ self._select_linear.to(q.dtype).T
