@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import _report
+import sweep
 import torch
 from _report import command, machine, run_training, stamp, validation_fitted, write_section
 
@@ -77,6 +78,9 @@ PLANS = {
                    quick=False),
             Method("mppi-mlp", "MPPI on MLP (PETS-like)", ("algo=mppi", "algo.build.world_model=mlp"), (10000,),
                    quick=False),
+            # the levelled RL rows with their shipped settings, at L-Learning's budget (the tuned ones: TUNED)
+            Method("sac", "levelled SAC", ("algo=sac", "algo.level=true"), (10000,), quick=False),
+            Method("residual_sac", "residual SAC", ("algo=residual_sac",), (10000,), quick=False),
         ],
     },
     "crazyflie": {
@@ -116,6 +120,23 @@ PLANS = {
         ],
     },
 }
+# the methods that get a "tuned" row once benchmarks/sweep.py has exported their study on the env: the row runs the
+# method's base overrides plus the study's best settings, at the sweep's trial budget
+TUNED = {"llearn": _LLEARN, "sac": ("algo=sac", "algo.level=true"), "residual_sac": ("algo=residual_sac",)}
+
+
+def plan_methods(env: str) -> list[Method]:
+    """PLANS[env]'s methods, then a tuned row per exported study (benchmarks/results/sweeps/ENV_METHOD.json)."""
+    methods = list(PLANS[env]["methods"])
+    for key, base in TUNED.items():
+        best = sweep.best_overrides(env, key)
+        if best is not None:
+            trials = len(json.loads(sweep.sweep_path(env, key).read_text())["trials"])
+            methods.append(Method(f"{key}-tuned", f"{sweep.LABELS[key]}, tuned ({trials}-trial sweep, sweeps-{env})",
+                                  (*base, *best), (10000,), quick=False))
+    return methods
+
+
 # the rows of L-Learning's own ablations (train.py's algo.ablations), scored with each run's final gains
 ABLATIONS = {"untrained": "untrained DeLaN (L-Learning's gains)", "mlp": "black-box MLP model (L-Learning's gains)"}
 DISCRIMINATES = 3.0  # a test reference discriminates when the oracle's median RMSE is >= 3x lower than model-free's
@@ -175,14 +196,17 @@ def run_sweep(env: str, seeds: list[int], methods: list[Method], *, rerun: bool,
                 continue  # read from protocol-ENV.json at render time
             for seed in ([seeds[0]] if method.one_seed else seeds):
                 path = cache_path(env, method.key, budget, seed, quick)
-                if path.exists() and not rerun:
-                    continue
                 extra = list(method.per_budget.get(budget, ()))
                 if quick and method.key == "llearn":
                     extra += list(_QUICK_LLEARN)
                 overrides = [f"+env={env}", *PLANS[env].get("env_overrides", ()), *method.overrides,
                              f"collector.total_frames={budget}", f"seed={seed}", "logger=none", "progress=false",
                              "plot=false", *extra]
+                # a tuned row whose study has found other settings since it ran is run again
+                stale = method.key.endswith("-tuned") and path.exists() and (
+                    json.loads(path.read_text()).get("overrides") != overrides)
+                if path.exists() and not rerun and not stale:
+                    continue
                 started = time.perf_counter()
                 print(f"[peers] {env} {method.key} T={budget} seed={seed}: {' '.join(overrides)}", flush=True)
                 result = run_training(overrides, tmp / f"{method.key}-{budget}-s{seed}")
@@ -394,6 +418,15 @@ def commentary(summary: dict, labels: dict[str, str], refs: list[str], reach: di
                          + (f"; median wall time per run {more['wall_s']:.0f} s against {base['wall_s']:.0f} s (runs at "
                             "different times and machine loads: an indication only)" if more["wall_s"] and base["wall_s"] else "")
                          + ".")
+    for key in TUNED:  # each tuned row against its method's shipped settings at the same budget
+        if f"{key}-tuned" not in methods or key not in methods:
+            continue
+        for budget in sorted(set(methods[key]) & set(methods[f"{key}-tuned"])):
+            base, tuned = methods[key][budget], methods[f"{key}-tuned"][budget]
+            lower = [ref for ref in refs if tuned["median"][ref] < base["median"][ref]]
+            lines.append(f"- At T = {budget}, {labels[f'{key}-tuned']}: geometric-mean ratio to the oracle "
+                         f"{_fmt(tuned['geomean_ratio'])} against {_fmt(base['geomean_ratio'])} with the shipped "
+                         f"settings; lower median RMSE on {lower or 'no reference'}.")
     if "modelfree" in methods:
         mf = next(iter(methods["modelfree"].values()))
         lines.append(f"- The model-free law's geometric-mean ratio to the oracle is {_fmt(mf['geomean_ratio'])} "
@@ -472,8 +505,9 @@ def render(env: str, quick: bool) -> str:
             notes.append(f"L-Learning at T = {plan['protocol_budget']}: not included ({source}).")
     if "oracle" not in runs:
         raise SystemExit(f"peers: no oracle run cached in {cache_dir(env, quick)}: run the sweep first.")
-    labels = {m.key: m.label for m in plan["methods"]}
-    order = [m.key for m in plan["methods"] if m.key in runs]
+    methods = plan_methods(env)
+    labels = {m.key: m.label for m in methods}
+    order = [m.key for m in methods if m.key in runs]
     for key in sorted(k for k in runs if k not in labels):  # --extra-run rows
         first = next(iter(runs[key].values()))[0]
         labels[key] = first.get("label", key)
@@ -513,7 +547,7 @@ def render(env: str, quick: bool) -> str:
     # --quick renders beside its cache, never into docs/: a smoke check is not a result
     figure = (cache_dir(env, quick) if quick else _report.RESULTS_MD.parent) / f"{section}.png"
     plot(summary, labels, figure, f"{env}: test RMSE against plant steps (issue 9)")
-    planned = {m.key: (m.budgets, m.one_seed) for m in plan["methods"]}
+    planned = {m.key: (m.budgets, m.one_seed) for m in methods}
     missing = []
     for key, (budgets, one_seed) in planned.items():
         for budget in budgets:
@@ -607,7 +641,7 @@ def main() -> None:
                         help="a finished run's eval.json (or its run directory) to add as a row, cached under LABEL")
     args = parser.parse_args()
     torch.set_num_threads(1)  # what every run sets (threads: 1), so the header states it even when nothing runs
-    methods = [m for m in PLANS[args.env]["methods"] if (args.methods is None or m.key in args.methods)
+    methods = [m for m in plan_methods(args.env) if (args.methods is None or m.key in args.methods)
                and (m.quick or not args.quick)]
     if args.quick:
         args.seeds = args.seeds[:1]

@@ -299,6 +299,24 @@ def test_the_rl_sweep_composes_and_scores_on_validation():
     assert "optuna" in cfg.hydra.sweeper._target_.lower()
 
 
+@pytest.mark.parametrize("algo, sweep", [(("algo=sac", "algo.level=true"), "rl"), (("algo=residual_sac",), "rl"),
+                                         (("algo=llearn",), "llearn")])
+def test_every_swept_setting_is_a_key_of_its_method_and_the_budget_is_shared(algo, sweep):
+    """A typo in a sweep's search space would add a key no run reads (Hydra's `+` is not needed for a sweeper param
+    that does not exist, so nothing else catches it): every swept key must exist in the method's own config."""
+    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")
+    from _cli import CONFIGS
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
+        plain = compose("config", overrides=["+env=arm2dof", *algo])
+        cfg = compose("config", overrides=["+env=arm2dof", *algo, f"+sweep={sweep}"], return_hydra_config=True)
+    missing = [key for key in cfg.hydra.sweeper.params if OmegaConf.select(plain, key) is None]
+    assert not missing, f"configs/sweep/{sweep}.yaml sweeps keys that algo {algo} does not have: {missing}"
+    assert cfg.collector.total_frames == 10000 and cfg.objective == "validation.rmse" and cfg.seed == plain.seed
+
+
 def test_two_trial_residual_sac_sweep_selects_on_validation_with_every_step_counted(tmp_path, monkeypatch):
     # each trial is a tiny levelled run end to end (algo.build, split protocol, the test references scored); the
     # residual one, so the law is under test too (the plain levelled SAC differs only by the LevelledView's center)

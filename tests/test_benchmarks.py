@@ -4,6 +4,7 @@ import math
 import re
 import shutil
 import sys
+import warnings
 from pathlib import Path
 
 import torch
@@ -361,3 +362,40 @@ def test_validation_coverage_rescores_the_kept_controller_as_the_run_validated_i
     # the run's own validation RMSE, to the printed digits: the kept controller, rebuilt, on the same reference
     assert math.isclose(sine_a, result["validation"]["rmse"], rel_tol=1e-3) and sine_a == sine_b
     assert sine_ratio == move_ratio == 1.0 and move_a == move_b > 0
+
+
+def test_a_sweep_study_exports_its_best_validation_trial_and_peers_runs_it_as_a_tuned_row(tmp_path, monkeypatch):
+    """benchmarks/sweep.py on a synthetic sqlite study (no training): the best finite validation RMSE wins, a diverged
+    trial is counted, the shipped settings come from the config, and peers.py turns the best into a tuned row."""
+    import pytest
+
+    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")  # the [sweep] extra: optuna, sqlite storage
+    import optuna
+    from optuna.distributions import CategoricalDistribution, LogUniformDistribution
+
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import _report
+    import peers
+    import sweep
+
+    monkeypatch.setattr(_report, "RESULTS_DIR", tmp_path / "results")
+    monkeypatch.setattr(sweep, "SWEEPS_DIR", tmp_path / "results" / "sweeps")
+    study = optuna.create_study(study_name="arm2dof_sac", storage=f"sqlite:///{tmp_path / 'arm2dof_sac.db'}")
+    space = {"algo.lr": LogUniformDistribution(1e-4, 1e-3), "algo.batch_size": CategoricalDistribution([128, 256])}
+    with warnings.catch_warnings():  # optuna 2.10 calls create_trial / add_trial experimental
+        warnings.simplefilter("ignore")
+        for lr, batch, value in [(1e-4, 128, 0.02), (5e-4, 256, math.inf), (2e-4, 256, 0.01), (8e-4, 128, 0.03)]:
+            study.add_trial(optuna.trial.create_trial(params={"algo.lr": lr, "algo.batch_size": batch},
+                                                      distributions=space, value=value))
+    data = sweep.export("arm2dof", "sac", tmp_path, seed=3)
+    assert data["best"]["number"] == 2 and len(data["trials"]) == 4
+    assert sweep.best_overrides("arm2dof", "sac") == ("algo.batch_size=256", "algo.lr=0.0002")
+    assert sweep.best_overrides("arm2dof", "residual_sac") is None  # not exported: no tuned row
+    tuned = {m.key: m for m in peers.plan_methods("arm2dof")}
+    assert "residual_sac-tuned" not in tuned
+    assert tuned["sac-tuned"].overrides == ("algo=sac", "algo.level=true", "algo.batch_size=256", "algo.lr=0.0002")
+    text = sweep.render("arm2dof")
+    row = next(line for line in text.splitlines() if line.startswith("| levelled SAC |"))
+    assert "| 4 (40,000) | 0.01 (trial 2) | 0.025 |" in row  # four trials of 10,000 steps; their median
+    assert "`algo.lr=0.0003`" in row and "`algo.lr=0.0002`" in row  # the shipped sac.yaml lr, then the best
+    assert "1 with a diverged validation rollout" in text
