@@ -41,6 +41,7 @@ def _short_arm(batch_size=(), duration=1.0):
 
 
 @pytest.mark.parametrize("algo", ["pid", "sac", "td3", "sb3_sac", "sb3_td3"])
+@pytest.mark.slow
 def test_tiny_baseline_run_writes_the_common_outputs(tmp_path, algo):
     result = _run(tmp_path, "+env=arm2dof", f"algo={algo}", "logger=csv" if algo == "sac" else "logger=none",
                   *BASE, *TINY[algo])
@@ -286,6 +287,21 @@ def _check_levelled(result: dict, algo: str) -> None:
     assert ("law_gains" in result["scales"]) == (algo == "residual_sac")
 
 
+def test_tiny_levelled_sac_on_the_crazyflie_counts_every_plant_step(tmp_path):
+    """Issue 9's levelled RL on the drone: the split protocol through algo.build on the PyBullet quadrotor, with every
+    plant step counted: excitation, collection and the validation rollout (which may end early when the actor loses
+    the attitude, so the run can report fewer steps than it was allowed)."""
+    result = _run(tmp_path, "+env=crazyflie", "algo=sac", "algo.level=true", "collector.total_frames=400",
+                  "algo.frames_per_batch=48", "algo.init_random_frames=48", "algo.batch_size=32", "algo.utd_ratio=0.1",
+                  "algo.hidden_sizes=[16]", "env.num_envs=2", "algo.build.validations=1", "env.test_trajectories=[sine]",
+                  "progress=false", "plot=false", "threads=1", "logger=none")
+    assert result["env"] == "crazyflie" and result["protocol"] == "split" and list(result["test"]) == ["sine"]
+    assert result["validation_trajectory"] == ["validation_attitude"] and result["train_trajectory"] == "random_attitude"
+    assert result["samples"] == result["identification_steps"] + result["collected"] + result["validation_steps"]
+    assert 0 < result["identification_steps"] and 0 < result["validation_steps"] and result["samples"] <= 400
+    assert result["collected"] > 0 and result["updates"] > 0 and "rmse" in result["validation"]
+
+
 def test_the_rl_sweep_composes_and_scores_on_validation():
     pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")  # the [sweep] extra: its config group comes with it
     from _cli import CONFIGS
@@ -317,6 +333,7 @@ def test_every_swept_setting_is_a_key_of_its_method_and_the_budget_is_shared(alg
     assert cfg.collector.total_frames == 10000 and cfg.objective == "validation.rmse" and cfg.seed == plain.seed
 
 
+@pytest.mark.slow
 def test_two_trial_residual_sac_sweep_selects_on_validation_with_every_step_counted(tmp_path, monkeypatch):
     # each trial is a tiny levelled run end to end (algo.build, split protocol, the test references scored); the
     # residual one, so the law is under test too (the plain levelled SAC differs only by the LevelledView's center)

@@ -7,6 +7,7 @@ import sys
 import warnings
 from pathlib import Path
 
+import pytest
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -210,6 +211,7 @@ def test_the_planar_peers_table_reads_l_learning_from_the_planar3_protocol_runs(
     assert [r["seed"] for r in reused] == [0, 1] and source == "`python benchmarks/protocol.py --env planar3` (today)"
 
 
+@pytest.mark.slow
 def test_fit_budget_refits_a_planar_log_and_reports_torque_errors_and_ratios(tmp_path, monkeypatch, capsys):
     from llearn_torchrl.data import dataset_from_rollout, save_dataset
     from llearn_torchrl.envs.planar import PlanarArm, PlanarArmEnv
@@ -227,6 +229,7 @@ def test_fit_budget_refits_a_planar_log_and_reports_torque_errors_and_ratios(tmp
     assert len(errors) == len(ratios) == 5 and all(math.isfinite(e) and e > 0 for e in errors)
 
 
+@pytest.mark.slow
 def test_fresh_splines_scores_a_saved_planar_controller_against_the_same_gains_oracle(tmp_path, monkeypatch, capsys):
     from llearn_torchrl.checkpoint import controller_state, save_atomic
     from llearn_torchrl.models import DeLaN
@@ -367,8 +370,6 @@ def test_validation_coverage_rescores_the_kept_controller_as_the_run_validated_i
 def test_a_sweep_study_exports_its_best_validation_trial_and_peers_runs_it_as_a_tuned_row(tmp_path, monkeypatch):
     """benchmarks/sweep.py on a synthetic sqlite study (no training): the best finite validation RMSE wins, a diverged
     trial is counted, the shipped settings come from the config, and peers.py turns the best into a tuned row."""
-    import pytest
-
     pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")  # the [sweep] extra: optuna, sqlite storage
     import optuna
     from optuna.distributions import CategoricalDistribution, LogUniformDistribution

@@ -25,6 +25,7 @@ def _cmd(run_dir):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT], ids=["KILL", "TERM", "INT"])
+@pytest.mark.slow
 def test_killed_run_resumes_with_exact_sample_count(tmp_path, sig, monkeypatch):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     # A shell that starts pytest in the background ignores SIGINT, and a child inherits that; Python installs its

@@ -19,6 +19,7 @@ USER_TASK = DOC.split("```python", 1)[1].split("```", 1)[0]  # the class of docs
 USER_YAML = DOC.split("```yaml", 1)[1].split("```", 1)[0]
 
 
+@pytest.mark.slow
 def test_a_users_own_task_trains_from_the_command_with_a_yaml_beside_its_class(tmp_path, monkeypatch):
     """docs/api.md's "Your own system", as written there: the class, the YAML and the command."""
     (tmp_path / "my_robot.py").write_text(textwrap.dedent(USER_TASK))
@@ -61,6 +62,7 @@ def test_every_shipped_task_names_its_references_and_builds_its_envs(name):
         task.env("zigzag")
 
 
+@pytest.mark.slow
 def test_planar_three_links_from_the_command(tmp_path):
     """With the options beyond the paper for chains (inertia-shaped noise, a learned energy factor) switched on."""
     result = run_in_process(tmp_path, "+env=planar", "env.n_links=3", "collector.total_frames=1500", "collector.iterations=2",
@@ -81,6 +83,7 @@ def test_planar_three_links_from_the_command(tmp_path):
     assert not torch.isclose(sigma[0], torch.tensor(0.15 * 46.35), rtol=0.01)
 
 
+@pytest.mark.slow
 def test_the_iiwa_from_the_command(tmp_path):
     """The iiwa task end to end through the command: the oracle at the rule's gains tracks the test suite; and an
     L-Learning run identifies the plant. (Open-loop excitation at 15 % of this URDF's 300 N m effort limits spins the

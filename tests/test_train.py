@@ -36,6 +36,7 @@ def _train(tmp_path, *overrides, check=True):
     return proc
 
 
+@pytest.mark.slow
 def test_tiny_llearn_run_writes_outputs_and_checkpoint_reloads(tmp_path):
     # in-process: the command itself is covered by the wandb, invalid-configuration, multirun and resume tests
     _run(tmp_path, "+env=arm2dof", *SPLIT)
@@ -65,6 +66,7 @@ def test_tiny_llearn_run_writes_outputs_and_checkpoint_reloads(tmp_path):
     assert list((tmp_path).rglob("*.csv")), "csv logger wrote nothing"
 
 
+@pytest.mark.slow
 def test_oracle_run_and_wandb_offline(tmp_path):
     _train(tmp_path, "+env=arm2dof", "algo=oracle", "logger=wandb", "plot=false", *TINY)
     result = json.loads((tmp_path / "eval.json").read_text())
@@ -82,6 +84,7 @@ def test_modelfree_run_identifies_its_gains_and_counts_the_steps(tmp_path):
     assert math.isfinite(result["rmse"]) and result["rmse"] > 1e-3  # tracks, but far from the oracle (~1e-4 here)
 
 
+@pytest.mark.slow
 def test_invalid_configuration_is_one_clear_message(tmp_path):
     proc = _train(tmp_path, "+env=arm2dof", "env.test_trajectories=[zigzag]", "logger=none", check=False)
     assert proc.returncode != 0
@@ -116,6 +119,7 @@ def tiny_paper_run(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_same_seed_same_figures(tmp_path, tiny_paper_run):
     """The same seed again, later in the same process (other runs may have come between): the same figures."""
     runs = [json.loads((tiny_paper_run / "eval.json").read_text()), _run(tmp_path, *SEEDED)]
@@ -129,6 +133,7 @@ def _doc_block(heading: str) -> str:
     return text.split(heading, 1)[1].split("```python", 1)[1].split("```", 1)[0]
 
 
+@pytest.mark.slow
 def test_api_doc_examples_run():
     namespace: dict = {}
     exec(compile(_doc_block("## References"), "docs/api.md", "exec"), namespace)  # a custom Trajectory
@@ -155,6 +160,7 @@ def test_tiny_crazyflie_run_writes_outputs(tmp_path):
     assert controller.model.potential_scale > 10 * controller.model.energy_scale
 
 
+@pytest.mark.slow
 def test_two_collection_processes_collect_the_exact_budget():
     """make_collector(num_workers=2): both workers' frames arrive, the shared noise counter and the weights follow."""
     from llearn_torchrl import (
@@ -186,6 +192,7 @@ def test_two_collection_processes_collect_the_exact_budget():
     assert torch.get_num_threads() == threads  # TorchRL's shutdown adds the workers' count: the trainer undoes it
 
 
+@pytest.mark.slow
 def test_collection_processes_act_with_the_unit_and_gains_set_after_they_started():
     """The identification sets DeLaN's energy unit after the collector's workers exist, and the gain rule changes the
     gains every round: the workers' actions must be the ones this process's controller computes from the same inputs
@@ -225,6 +232,7 @@ def test_api_doc_deployment_example_runs(tmp_path, tiny_paper_run):
     assert namespace["u"].shape == (1, 2) and torch.isfinite(namespace["u"]).all()
 
 
+@pytest.mark.slow
 def test_multirun_sweep_with_the_joblib_launcher(tmp_path, monkeypatch):
     """The README's sweep: Hydra multirun over seeds, run by the joblib launcher, one eval.json per job."""
     from llearn_torchrl import train
@@ -243,6 +251,7 @@ def test_multirun_sweep_with_the_joblib_launcher(tmp_path, monkeypatch):
     assert [r["seed"] for r in results] == [0, 1] and all(r["algo"] == "oracle" for r in results)
 
 
+@pytest.mark.slow
 def test_training_improves_tracking_and_its_log_round_trips_through_the_fit(tmp_path):
     """The real trainer on the shipped arm, seeded and small (2,000 plant steps, 300 updates): on two test references
     that neither training nor selection saw, the learned model tracks at least 20x better than the same DeLaN at its
