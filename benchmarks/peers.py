@@ -121,8 +121,10 @@ PLANS = {
     },
 }
 # the methods that get a "tuned" row once benchmarks/sweep.py has exported their study on the env: the row runs the
-# method's base overrides plus the study's best settings, at the sweep's trial budget
-TUNED = {"llearn": _LLEARN, "sac": ("algo=sac", "algo.level=true"), "residual_sac": ("algo=residual_sac",)}
+# method's base overrides plus the study's best settings, at the sweep's trial budget. Tuned L-Learning keeps its
+# ablations: its swept gain rates change what the oracle achieves with its gains, so it carries its own same-gains
+# oracle (and model-free law) to be read against
+TUNED = {"llearn": ("algo=llearn",), "sac": ("algo=sac", "algo.level=true"), "residual_sac": ("algo=residual_sac",)}
 
 
 def plan_methods(env: str) -> list[Method]:
@@ -350,8 +352,29 @@ def _steps(hit: dict | None, smallest: int) -> str:
     return f"{bound}{hit['samples']:.0f} (T = {hit['budget']})"
 
 
-def commentary(summary: dict, labels: dict[str, str], refs: list[str], reach: dict) -> list[str]:
+def same_gains_ratios(runs: dict, refs: list[str], table_oracle: dict) -> dict:
+    """For each tuned row whose runs carry the ``oracle`` and ``modelfree`` ablations (the same law with the run's
+    final gains on the true model and on none): the row over that oracle, that oracle over the table's, and the
+    model-free law over that oracle (geometric means over the references of the median ratios)."""
+    out = {}
+    for key in TUNED:
+        for budget, seeds in runs.get(f"{key}-tuned", {}).items():
+            if not all({"oracle", "modelfree"} <= set(r.get("ablations", {})) for r in seeds):
+                continue
+            med = lambda rows: {ref: median([r["test"][ref]["rmse"] for r in rows]) for ref in refs}  # noqa: E731
+            own, oracle = med(seeds), med([{"test": r["ablations"]["oracle"]} for r in seeds])
+            free = med([{"test": r["ablations"]["modelfree"]} for r in seeds])
+            out.setdefault(key, {})[budget] = {
+                "tuned_over_oracle": geomean([own[ref] / oracle[ref] for ref in refs]),
+                "oracle_over_table": geomean([oracle[ref] / table_oracle[ref] for ref in refs]),
+                "modelfree_over_oracle": geomean([free[ref] / oracle[ref] for ref in refs])}
+    return out
+
+
+def commentary(summary: dict, labels: dict[str, str], refs: list[str], reach: dict,
+               same_gains: dict | None = None) -> list[str]:
     """Sentences computed from the figures: who is best where, SysID against L-Learning, the two world models."""
+    same_gains = same_gains or {}
     methods = {k: v for k, v in summary["methods"].items() if k != "oracle"}
     labels = {k: v.strip("*") for k, v in labels.items()}
     lines = []
@@ -427,6 +450,13 @@ def commentary(summary: dict, labels: dict[str, str], refs: list[str], reach: di
             lines.append(f"- At T = {budget}, {labels[f'{key}-tuned']}: geometric-mean ratio to the oracle "
                          f"{_fmt(tuned['geomean_ratio'])} against {_fmt(base['geomean_ratio'])} with the shipped "
                          f"settings; lower median RMSE on {lower or 'no reference'}.")
+            own = same_gains.get(key, {}).get(budget)
+            if own:
+                lines.append(f"  Against its own same-gains ablations (the true model, and no model, with the tuned run's "
+                             f"final gains; geometric mean over the references of the median ratio): "
+                             f"{_fmt(own['tuned_over_oracle'])}x its oracle, whose ratio to this table's oracle is "
+                             f"{_fmt(own['oracle_over_table'])}; model-free {_fmt(own['modelfree_over_oracle'])}x that "
+                             "oracle.")
     if "modelfree" in methods:
         mf = next(iter(methods["modelfree"].values()))
         lines.append(f"- The model-free law's geometric-mean ratio to the oracle is {_fmt(mf['geomean_ratio'])} "
@@ -609,7 +639,8 @@ def render(env: str, quick: bool) -> str:
         budgets, smallest = ", ".join(str(b) for b in summary["methods"][key]), min(summary["methods"][key])
         lines.append(f"| {labels[key]} | {budgets} | {_steps(hit['all'], smallest)} | "
                      + " | ".join(_steps(hit[ref], smallest) for ref in refs) + " |")
-    lines += ["", "Generated from the figures above:", "", *commentary(summary, labels, refs, reach)]
+    own_gains = same_gains_ratios(runs, refs, summary["oracle"])
+    lines += ["", "Generated from the figures above:", "", *commentary(summary, labels, refs, reach, own_gains)]
     if ablated and ablation_budget in summary["methods"].get("llearn", {}):
         lines.append(f"- The ablations at T = {ablation_budget} (L-Learning's gains, geometric-mean ratio to the "
                      f"oracle): L-Learning {_fmt(summary['methods']['llearn'][ablation_budget]['geomean_ratio'])}, "

@@ -400,3 +400,22 @@ def test_a_sweep_study_exports_its_best_validation_trial_and_peers_runs_it_as_a_
     assert "| 4 (40,000) | 0.01 (trial 2) | 0.025 |" in row  # four trials of 10,000 steps; their median
     assert "`algo.lr=0.0003`" in row and "`algo.lr=0.0002`" in row  # the shipped sac.yaml lr, then the best
     assert "1 with a diverged validation rollout" in text
+
+
+def test_a_tuned_l_learning_row_is_read_against_its_own_same_gains_oracle(monkeypatch):
+    """Swept gain rates change what the oracle achieves: a tuned row's runs carry their own oracle and model-free
+    ablations, and the ratios come from those (a row without them gets none)."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import peers
+
+    refs = ["sine", "quintic"]
+    test = lambda a, b: {"sine": {"rmse": a}, "quintic": {"rmse": b}}  # noqa: E731
+    runs = {"llearn-tuned": {10000: [{"test": test(2.0, 8.0), "ablations": {"oracle": test(1.0, 2.0),
+                                                                             "modelfree": test(10.0, 40.0)}}] * 3},
+            "sac-tuned": {10000: [{"test": test(5.0, 5.0)}] * 3}}
+    ratios = peers.same_gains_ratios(runs, refs, {"sine": 2.0, "quintic": 8.0})
+    assert list(ratios) == ["llearn"]
+    got = ratios["llearn"][10000]
+    assert got["tuned_over_oracle"] == pytest.approx((2.0 * 4.0) ** 0.5)  # 2x and 4x its own oracle
+    assert got["oracle_over_table"] == pytest.approx((0.5 * 0.25) ** 0.5)  # 1 / 2 and 2 / 8
+    assert got["modelfree_over_oracle"] == pytest.approx((10.0 * 20.0) ** 0.5)  # 10 / 1 and 40 / 2
