@@ -303,3 +303,31 @@ def test_fit_to_a_tolerance_runs_extra_chunks_only_while_the_fit_is_short():
         _fitted(0.0)
     with pytest.raises(ValueError, match="max_update_chunks"):
         _fitted(0.05, max_update_chunks=0)
+
+
+@pytest.mark.parametrize("refit", ["continue", "restart", "reset"])
+def test_refit_starts_each_rounds_fit_from_what_it_says(refit):
+    """``refit``: ``continue`` keeps the weights and one schedule; ``restart`` keeps the weights and starts the schedule
+    again; ``reset`` starts from the initial weights, with no optimiser moments, and the schedule again."""
+    env, model = Arm2DOFEnv("quintic", batch_size=8), DeLaN(2, hidden_sizes=(8,))
+    initial = {k: v.detach().clone() for k, v in model.named_parameters()}
+    trainer = _trainer(env, model, updates_per_iteration=3, select_by="last", refit=refit)
+    trainer.lr_scheduler = make_lr_scheduler(trainer.optimizer, total_updates=3, warmup_updates=2, final_fraction=0.1)
+    starts = []
+    start_round = trainer._start_round
+
+    def record():
+        start_round()
+        starts.append({"initial": all(torch.equal(v, initial[k]) for k, v in model.named_parameters()),
+                       "lr": trainer.optimizer.param_groups[0]["lr"], "moments": len(trainer.optimizer.state)})
+
+    trainer._start_round = record
+    trainer.train()
+    assert len(starts) == 2  # two collection rounds, no identification
+    first, second = starts
+    assert first["initial"] and first["lr"] == pytest.approx(0.5e-3)  # the warm-up's first step: 1 / 2 of the rate
+    assert second["initial"] == (refit == "reset")
+    assert (second["lr"] == pytest.approx(first["lr"])) == (refit != "continue")
+    assert (second["moments"] == 0) == (refit == "reset")
+    with pytest.raises(ValueError, match="refit: expected one of"):
+        _trainer(env, model, updates_per_iteration=1, refit="again")

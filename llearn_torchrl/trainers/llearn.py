@@ -43,6 +43,10 @@ class Timer:
 
 
 SELECT_BY = ("rmse", "itae", "last")
+#: how each round's fit starts (``refit``): from the last round's weights on one learning-rate schedule over the run
+#: (``continue``, Algorithm 1), from them with the schedule started again (``restart``), or from the initial weights
+#: with a fresh optimiser and schedule (``reset``: every round fits all the data so far from scratch)
+REFIT = ("continue", "restart", "reset")
 
 
 class LLearningTrainer:
@@ -106,6 +110,10 @@ class LLearningTrainer:
             force error / RMS force, as logged) is above ``fit_tolerance``, up to ``max_update_chunks - 1`` more
             chunks of as many updates at the learning rate the schedule had reached (the schedule is not stretched).
             ``None`` (the default): one chunk, a fixed count. ``summary["extra_update_chunks"]`` counts the extras.
+        refit: how each round's fit starts (:data:`REFIT`): ``"continue"`` (the default, Algorithm 1: the last
+            round's weights, one ``lr_scheduler`` over the run), ``"restart"`` (those weights, the schedule from its
+            first step again: build it over one round's updates) or ``"reset"`` (the initial weights, an optimiser
+            with no moments and the schedule again: each round fits all the data so far from scratch).
 
     A run interrupted between iterations continues from :meth:`state_dict`: build the same components with a
     collector for the remaining frames, call :meth:`load_state_dict`, then :meth:`train`.
@@ -156,6 +164,7 @@ class LLearningTrainer:
         noise_rule: Callable[[torch.nn.Module], float] | None = None,
         fit_tolerance: float | None = None,
         max_update_chunks: int = 1,
+        refit: str = "continue",
     ) -> None:
         if updates_per_iteration < 0:
             raise ValueError(f"updates_per_iteration: expected >= 0, got {updates_per_iteration}.")
@@ -171,6 +180,8 @@ class LLearningTrainer:
             raise ValueError(f"fit_tolerance: expected a positive relative force error or None, got {fit_tolerance}.")
         if max_update_chunks < 1:
             raise ValueError(f"max_update_chunks: expected >= 1, got {max_update_chunks}.")
+        if refit not in REFIT:
+            raise ValueError(f"refit: expected one of {REFIT}, got {refit!r}.")
         self.collector, self.loss_module, self.optimizer = collector, loss_module, optimizer
         self.replay_buffer, self.controller, self.validation_env = replay_buffer, controller, validation_env
         self.updates_per_iteration, self.e_min, self.grad_clip = int(updates_per_iteration), float(e_min), grad_clip
@@ -180,6 +191,9 @@ class LLearningTrainer:
         self.transition_sink, self.noise_rule, self.potential_unit = transition_sink, noise_rule, potential_unit
         self.fit_tolerance = None if fit_tolerance is None else float(fit_tolerance)
         self.max_update_chunks = int(max_update_chunks)
+        self.refit = refit
+        # the weights a reset round starts from (the buffers, e.g. the energy and potential units, are kept)
+        self._initial = {k: v.detach().clone() for k, v in controller.model.named_parameters()}
         self.extra_update_chunks = 0
         self.timer = Timer()
         self.iteration = 0
@@ -260,7 +274,22 @@ class LLearningTrainer:
             self.replay_buffer.extend(data.select(*self._loss_keys))
         return int(diverged.sum())
 
+    def _start_round(self) -> None:
+        """Where ``refit`` asks for it, start the round's fit afresh: the schedule from its first step, and with
+        ``reset`` the initial weights and an optimiser with no moments."""
+        if self.refit == "continue":
+            return
+        if self.refit == "reset":
+            with torch.no_grad():
+                for name, value in self.controller.model.named_parameters():
+                    value.copy_(self._initial[name])
+            self.optimizer.state.clear()
+        if self.lr_scheduler is not None and self.updates:  # before the first update the schedule is at its start
+            self.lr_scheduler.last_epoch = -1
+            self.lr_scheduler.step()  # back to step 0's rate (the warm-up's first)
+
     def _update(self) -> dict[str, float]:
+        self._start_round()
         losses, rmses, relative = [], [], []
         for chunk in range(self.max_update_chunks):
             if chunk:
