@@ -393,8 +393,9 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
         excitation = partial(excite, excite_env, identification, _noise_sigma(cfg, test_env), generator=generator)
     per_round = int(cfg.env.paper.updates_per_iteration if paper else algo.updates_per_iteration)
     refit = "continue" if paper else str(algo.get("refit", "continue"))
-    # one schedule over the run's rounds, or (a round that starts its fit afresh) over one round
-    updates = per_round if refit != "continue" else (iterations + (1 if identification else 0)) * per_round
+    chunks = 1 if paper else int(algo.get("max_update_chunks", 1))
+    # one schedule over the run's rounds, or (a round that starts its fit afresh) over one round's most updates
+    updates = (iterations + (1 if identification else 0)) * per_round if refit == "continue" else chunks * per_round
     trainer = LLearningTrainer(
         collector=collector, loss_module=loss,
         replay_buffer=make_replay_buffer(algo.buffer_size, algo.batch_size, device=device),
@@ -409,7 +410,7 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
         calibrate=bool(identification) and auto_inertia, potential_unit=str(algo.get("potential_unit", "energy")),
         transition_sink=None if recorder is None else lambda data: recorder.add(data.cpu()), noise_rule=noise_rule,
         fit_tolerance=None if paper else algo.get("fit_tolerance"),
-        max_update_chunks=1 if paper else int(algo.get("max_update_chunks", 1)), refit=refit,
+        max_update_chunks=chunks, refit=refit,
     )
     if state is not None:
         trainer.load_state_dict(state)

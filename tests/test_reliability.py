@@ -311,19 +311,28 @@ def test_refit_starts_each_rounds_fit_from_what_it_says(refit):
     again; ``reset`` starts from the initial weights, with no optimiser moments, and the schedule again."""
     env, model = Arm2DOFEnv("quintic", batch_size=8), DeLaN(2, hidden_sizes=(8,))
     initial = {k: v.detach().clone() for k, v in model.named_parameters()}
-    trainer = _trainer(env, model, updates_per_iteration=3, select_by="last", refit=refit)
-    trainer.lr_scheduler = make_lr_scheduler(trainer.optimizer, total_updates=3, warmup_updates=2, final_fraction=0.1)
-    starts = []
-    start_round = trainer._start_round
+    # every round runs its two chunks (the tolerance is never met): 6 updates, the schedule built over them
+    trainer = _trainer(env, model, updates_per_iteration=3, select_by="last", refit=refit, fit_tolerance=1e-9,
+                       max_update_chunks=2)
+    trainer.lr_scheduler = make_lr_scheduler(trainer.optimizer, total_updates=6, warmup_updates=2, final_fraction=0.1)
+    starts, steps = [], []
+    start_round, update = trainer._start_round, trainer._update
 
     def record():
         start_round()
         starts.append({"initial": all(torch.equal(v, initial[k]) for k, v in model.named_parameters()),
                        "lr": trainer.optimizer.param_groups[0]["lr"], "moments": len(trainer.optimizer.state)})
 
-    trainer._start_round = record
+    def counted():
+        out = update()
+        steps.append(trainer.lr_scheduler.last_epoch)
+        return out
+
+    trainer._start_round, trainer._update = record, counted
     trainer.train()
-    assert len(starts) == 2  # two collection rounds, no identification
+    assert len(starts) == 2 and trainer.updates == 12  # two collection rounds of two chunks, no identification
+    # continue: the extra chunk holds the run's rate (3 steps a round); afresh: it goes on down the round's schedule
+    assert steps == ([3, 6] if refit == "continue" else [6, 6])
     first, second = starts
     assert first["initial"] and first["lr"] == pytest.approx(0.5e-3)  # the warm-up's first step: 1 / 2 of the rate
     assert second["initial"] == (refit == "reset")

@@ -112,8 +112,10 @@ class LLearningTrainer:
             ``None`` (the default): one chunk, a fixed count. ``summary["extra_update_chunks"]`` counts the extras.
         refit: how each round's fit starts (:data:`REFIT`): ``"continue"`` (the default, Algorithm 1: the last
             round's weights, one ``lr_scheduler`` over the run), ``"restart"`` (those weights, the schedule from its
-            first step again: build it over one round's updates) or ``"reset"`` (the initial weights, an optimiser
-            with no moments and the schedule again: each round fits all the data so far from scratch).
+            first step again) or ``"reset"`` (the initial weights, an optimiser with no moments and the schedule
+            again: each round fits all the data so far from scratch). With either of the last two the schedule is a
+            round's, built over its most updates (``updates_per_iteration x max_update_chunks``), and the extra
+            chunks go on down it, so a round that stops early at ``fit_tolerance`` stops at a higher rate.
 
     A run interrupted between iterations continues from :meth:`state_dict`: build the same components with a
     collector for the remaining frames, call :meth:`load_state_dict`, then :meth:`train`.
@@ -311,7 +313,9 @@ class LLearningTrainer:
                     torch.nn.utils.clip_grad_norm_(self.loss_module.parameters(), self.grad_clip)
                 self.optimizer.step()
                 self.updates += 1
-                if self.lr_scheduler is not None and not chunk:  # extra chunks hold the rate the schedule reached
+                # extra chunks hold the rate the run's schedule reached; a round that starts afresh has a schedule of
+                # its own, over all its chunks, and goes on down it
+                if self.lr_scheduler is not None and (not chunk or self.refit != "continue"):
                     self.lr_scheduler.step()
                 losses.append(loss.detach())
                 rmses.append(out["force_rmse"])
