@@ -63,8 +63,10 @@ def test_every_shipped_task_names_its_references_and_builds_its_envs(name):
 
 
 @pytest.mark.slow
-def test_planar_three_links_from_the_command(tmp_path):
-    """With the options beyond the paper for chains (inertia-shaped noise, a learned energy factor) switched on."""
+def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
+    """With the options beyond the paper for chains (inertia-shaped noise, a learned energy factor) switched on; the
+    same run then goes through benchmarks/refit_diagnosis.py (its buffer refitted fresh and warm, each model scored
+    on the run's validation references with its gains)."""
     result = run_in_process(tmp_path, "+env=planar", "env.n_links=3", "collector.total_frames=1500", "collector.iterations=2",
                             "algo.updates_per_iteration=20", "env.test_trajectories=[fast_sine]",
                             "algo.noise_shape=inertia", "algo.model.learn_energy_scale=true",
@@ -81,6 +83,14 @@ def test_planar_three_links_from_the_command(tmp_path):
     sigma = trainer["noise"]["sigma_init"]
     assert torch.isfinite(sigma).all() and (sigma > 0).all() and (sigma == sigma[0]).all()
     assert not torch.isclose(sigma[0], torch.tensor(0.15 * 46.35), rtol=0.01)
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import refit_diagnosis
+
+    kept, fresh, warm = refit_diagnosis.diagnose(tmp_path, updates=5)
+    # the kept model is the run's: its validation RMSE is the one the run selected it by
+    assert kept["updates"] == result["updates"] and kept["validation_rmse"] == pytest.approx(result["validation"]["rmse"])
+    assert (fresh["model"], warm["model"]) == ("fresh refit of its buffer", "warm refit of its buffer")
+    assert all(r["updates"] == 5 and r["validation_rmse"] > 0 for r in (fresh, warm))
 
 
 @pytest.mark.slow
