@@ -25,6 +25,7 @@ import sys
 from pathlib import Path
 
 import _report
+import torch
 
 SWEEPS_DIR = _report.RESULTS_DIR / "sweeps"
 #: method -> (its algo overrides, its search space in configs/sweep/)
@@ -153,6 +154,10 @@ def render(env: str) -> str:
             f"{statistics.median(walls):.0f} s |")
     if not studies:
         lines.append("| (no study exported yet) | | | | | | | |")
+    missing = [LABELS[m] for m in METHODS if not sweep_path(env, m).exists()]
+    if missing:
+        lines += ["", f"Not swept yet on {env}: {', '.join(missing)} (no exported study; its peers row has no tuned "
+                  "twin)."]
     lines += ["", "Generated from the figures above:", ""]
     for data in studies:
         values = [r["validation_rmse"] for r in data["trials"]]
@@ -171,6 +176,7 @@ def main() -> None:
     parser.add_argument("--storage-dir", type=Path, default=_report.ROOT / "multirun" / "studies")
     parser.add_argument("--render-only", action="store_true", help="render the exported studies, run nothing")
     args = parser.parse_args()
+    torch.set_num_threads(1)  # what every trial sets (configs/sweep/base.yaml), so the header states it
     if not args.render_only:
         if args.method is None:
             parser.error("--method is needed unless --render-only")
