@@ -125,6 +125,9 @@ PLANS = {
 # ablations: its swept gain rates change what the oracle achieves with its gains, so it carries its own same-gains
 # oracle (and model-free law) to be read against
 TUNED = {"llearn": ("algo=llearn",), "sac": ("algo=sac", "algo.level=true"), "residual_sac": ("algo=residual_sac",)}
+# the budgets of a tuned row (default: the sweep's trial budget alone). The RL rows also run at the largest budget
+# this machine allows them (issue 9), the paper-protocol SAC / TD3 table's largest: settings chosen at 10,000 steps
+TUNED_BUDGETS = {"arm2dof": {"sac": (10000, 50000), "residual_sac": (10000, 50000)}}
 
 
 def plan_methods(env: str) -> list[Method]:
@@ -135,7 +138,7 @@ def plan_methods(env: str) -> list[Method]:
         if best is not None:
             trials = len(json.loads(sweep.sweep_path(env, key).read_text())["trials"])
             methods.append(Method(f"{key}-tuned", f"{sweep.LABELS[key]}, tuned ({trials}-trial sweep, sweeps-{env})",
-                                  (*base, *best), (10000,), quick=False))
+                                  (*base, *best), TUNED_BUDGETS.get(env, {}).get(key, (10000,)), quick=False))
     return methods
 
 
@@ -369,6 +372,35 @@ def same_gains_ratios(runs: dict, refs: list[str], table_oracle: dict) -> dict:
                 "oracle_over_table": geomean([oracle[ref] / table_oracle[ref] for ref in refs]),
                 "modelfree_over_oracle": geomean([free[ref] / oracle[ref] for ref in refs])}
     return out
+
+
+def paper_rl(env: str) -> dict[tuple[str, str, int], list[float]]:
+    """Today's RL: the paper-protocol SAC / TD3 runs of ``table-ENV.json`` (benchmarks/tables.py), each trained, selected
+    and scored on one reference; ``{(algo, reference, budget): [RMSE by seed]}``, empty where the table has none."""
+    path = _report.RESULTS_DIR / f"table-{env}.json"
+    out = {}
+    for key, rows in (json.loads(path.read_text())["runs"] if path.exists() else {}).items():
+        match = re.fullmatch(r"(sac|td3)-(\w+)-(\d+)-sall", key)
+        if match:
+            out[(match.group(1), match.group(2), int(match.group(3)))] = [r["rmse"] for r in rows]
+    return out
+
+
+def against_paper_rl(env: str, summary: dict, labels: dict[str, str], refs: list[str], paper: dict) -> list[str]:
+    """Each levelled SAC row against the paper-protocol SAC at the same budget, on the reference that run trained on
+    (which the levelled row never saw: it trains on its family and selects on validation)."""
+    lines = []
+    for key in ("sac", "sac-tuned"):
+        rows = summary["methods"].get(key, {})
+        for (algo, ref, budget), rmse in sorted(paper.items()):
+            if algo != "sac" or ref not in refs or budget not in rows:
+                continue
+            levelled, today = rows[budget]["median"][ref], median(rmse)
+            lines.append(f"- At T = {budget} on the {ref}: {labels[key].strip('*')} {_fmt(levelled)} rad (median of "
+                         f"{len(rows[budget]['seeds'])} seeds; it never trained on the {ref}) against today's "
+                         f"paper-protocol SAC {_fmt(today)} (median of {len(rmse)}; trained, selected and scored on the "
+                         f"{ref}, table-{env}): {_fmt(levelled / today)}x.")
+    return lines
 
 
 def commentary(summary: dict, labels: dict[str, str], refs: list[str], reach: dict,
@@ -640,7 +672,8 @@ def render(env: str, quick: bool) -> str:
         lines.append(f"| {labels[key]} | {budgets} | {_steps(hit['all'], smallest)} | "
                      + " | ".join(_steps(hit[ref], smallest) for ref in refs) + " |")
     own_gains = same_gains_ratios(runs, refs, summary["oracle"])
-    lines += ["", "Generated from the figures above:", "", *commentary(summary, labels, refs, reach, own_gains)]
+    lines += ["", "Generated from the figures above:", "", *commentary(summary, labels, refs, reach, own_gains),
+              *against_paper_rl(env, summary, labels, refs, paper_rl(env))]
     if ablated and ablation_budget in summary["methods"].get("llearn", {}):
         lines.append(f"- The ablations at T = {ablation_budget} (L-Learning's gains, geometric-mean ratio to the "
                      f"oracle): L-Learning {_fmt(summary['methods']['llearn'][ablation_budget]['geomean_ratio'])}, "
