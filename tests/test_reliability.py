@@ -340,3 +340,17 @@ def test_refit_starts_each_rounds_fit_from_what_it_says(refit):
     assert (second["moments"] == 0) == (refit == "reset")
     with pytest.raises(ValueError, match="refit: expected one of"):
         _trainer(env, model, updates_per_iteration=1, refit="again")
+
+
+def test_a_resumed_reset_run_restarts_its_rounds_from_its_own_initial_weights():
+    """``refit="reset"`` after a resume: the checkpoint carries the weights the run started from, so the resumed
+    trainer resets to those, not to whatever its freshly built model was initialised with."""
+    env = Arm2DOFEnv("quintic", batch_size=8)
+    first = _trainer(env, DeLaN(2, hidden_sizes=(8,)), updates_per_iteration=1, refit="reset")
+    started = {k: v.clone() for k, v in first.controller.model.named_parameters()}
+    torch.manual_seed(1)  # another initialisation for the model the resumed run builds
+    resumed = _trainer(env, DeLaN(2, hidden_sizes=(8,)), updates_per_iteration=1, refit="reset")
+    assert not all(torch.equal(v, started[k]) for k, v in resumed.controller.model.named_parameters())
+    resumed.load_state_dict(first.state_dict())
+    resumed._start_round()
+    assert all(torch.equal(v, started[k]) for k, v in resumed.controller.model.named_parameters())

@@ -235,7 +235,7 @@ class LLearningTrainer:
             "updates": self.updates, "extra_update_chunks": self.extra_update_chunks,
             "diverged_transitions": self.diverged_transitions, "scales": self.scales,
             "excitation_sigma": self.excitation_sigma, "best": self.best, "best_state": self.best_state,
-            "history": self.history, "timer": dict(self.timer.totals),
+            "history": self.history, "timer": dict(self.timer.totals), "initial_weights": self._initial,
             "torch_rng": torch.get_rng_state(),
         }
 
@@ -246,6 +246,8 @@ class LLearningTrainer:
         if state.get("potential_scale") is not None:
             model.potential_scale = state["potential_scale"]
         model.load_state_dict(state["model"])
+        if state.get("initial_weights") is not None:  # a resumed refit=reset run restarts from the run's own start
+            self._initial = state["initial_weights"]
         self._set_gains(state["gains"])
         self.loss_module.load_state_dict(state["loss"])
         self.optimizer.load_state_dict(state["optimizer"])
