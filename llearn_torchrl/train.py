@@ -395,7 +395,11 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
     refit = "continue" if paper else str(algo.get("refit", "continue"))
     chunks = 1 if paper else int(algo.get("max_update_chunks", 1))
     # one schedule over the run's rounds, or (a round that starts its fit afresh) over one round's most updates
-    updates = (iterations + (1 if identification else 0)) * per_round if refit == "continue" else chunks * per_round
+    run_schedule = refit in ("continue", "fallback")
+    updates = (iterations + (1 if identification else 0)) * per_round if run_schedule else chunks * per_round
+    # refit=fallback's refits from the initial weights: the schedule a reset round would have
+    fresh = partial(make_lr_scheduler, total_updates=chunks * per_round, warmup_updates=algo.optim.warmup_updates,
+                    final_fraction=algo.optim.final_lr_fraction)
     trainer = LLearningTrainer(
         collector=collector, loss_module=loss,
         replay_buffer=make_replay_buffer(algo.buffer_size, algo.batch_size, device=device),
@@ -410,7 +414,7 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
         calibrate=bool(identification) and auto_inertia, potential_unit=str(algo.get("potential_unit", "energy")),
         transition_sink=None if recorder is None else lambda data: recorder.add(data.cpu()), noise_rule=noise_rule,
         fit_tolerance=None if paper else algo.get("fit_tolerance"),
-        max_update_chunks=chunks, refit=refit,
+        max_update_chunks=chunks, refit=refit, fresh_lr_scheduler=fresh if refit == "fallback" else None,
     )
     if state is not None:
         trainer.load_state_dict(state)
@@ -561,7 +565,7 @@ def _save_rollout(result, names, out_dir: Path) -> None:
 _SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "validation_fitted", "iterations", "iteration",
                  "updates", "collected",
                  "validation_steps", "identification_steps", "selected_iteration", "excitation_sigma",
-                 "extra_update_chunks", "validation_history",
+                 "extra_update_chunks", "fallback_refits", "fallback_kept", "validation_history",
                  # algo=sysid / adaptive (llearn_torchrl/baselines): the fit and the adaptation rate chosen
                  "parameters", "least_squares_physical", "fit_relative_residual", "fit_rank", "adaptation_rate",
                  "validation_rates",

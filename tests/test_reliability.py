@@ -354,3 +354,67 @@ def test_a_resumed_reset_run_restarts_its_rounds_from_its_own_initial_weights():
     resumed.load_state_dict(first.state_dict())
     resumed._start_round()
     assert all(torch.equal(v, started[k]) for k, v in resumed.controller.model.named_parameters())
+
+
+def _fallback_trainer(tolerance, seed=0):
+    torch.manual_seed(seed)
+    env, model = Arm2DOFEnv("quintic", batch_size=8), DeLaN(2, hidden_sizes=(8,))
+    trainer = _trainer(env, model, updates_per_iteration=3, select_by="last", refit="fallback",
+                       fit_tolerance=tolerance, max_update_chunks=2,
+                       fresh_lr_scheduler=partial(make_lr_scheduler, total_updates=6, warmup_updates=2,
+                                                  final_fraction=0.1))
+    trainer.lr_scheduler = make_lr_scheduler(trainer.optimizer, total_updates=6, warmup_updates=2, final_fraction=0.1)
+    return trainer
+
+
+def test_fallback_is_continue_where_every_round_meets_the_tolerance():
+    """``refit="fallback"`` changes nothing where no round falls short: the same weights as ``continue``."""
+    runs = []
+    for refit in ("continue", "fallback"):
+        trainer = _fallback_trainer(tolerance=1e9)
+        trainer.refit = refit
+        summary = trainer.train()
+        runs.append(({k: v.clone() for k, v in trainer.controller.model.state_dict().items()}, summary))
+    (continued, _), (fallback, summary) = runs
+    assert summary["fallback_refits"] == 0 and summary["updates"] == 6  # two rounds of one chunk
+    assert all(torch.equal(continued[k], fallback[k]) for k in continued)
+
+
+@pytest.mark.parametrize("refit_better", [True, False])
+def test_fallback_refits_a_short_round_from_the_start_and_keeps_the_better_fit(refit_better):
+    """A round short of the tolerance after its chunks fits again from the initial weights (as many updates, on the
+    fresh schedule) and keeps the refit only where its force error on the same batches is lower; either way the
+    run's own schedule and rate go on where they were."""
+    trainer = _fallback_trainer(tolerance=1e-9)  # never met: every round falls back
+    initial = {k: v.clone() for k, v in trainer.controller.model.named_parameters()}
+    seen, measure = [], trainer._relative_error
+
+    def relative_error(batches):
+        measure(batches)  # the real figure is computed; the test decides which fit wins
+        state = {k: v.clone() for k, v in trainer.controller.model.state_dict().items()}
+        if len(seen) % 2 == 0:  # a round's first call: the continued fit, about to be set aside
+            seen.append({"weights": state, "epoch": trainer.lr_scheduler.last_epoch,
+                         "lr": trainer.optimizer.param_groups[0]["lr"]})
+            return 1.0
+        seen.append({"refit": state})  # the second: the refit, from the initial weights
+        return 0.5 if refit_better else 2.0
+
+    trainer._relative_error = relative_error
+    update = trainer._update
+
+    def round_():
+        out = update()
+        continued, refit = seen[-2], seen[-1]
+        now = trainer.controller.model.state_dict()
+        kept = refit["refit"] if refit_better else continued["weights"]
+        assert all(torch.equal(now[k], kept[k]) for k in now)
+        assert trainer.lr_scheduler.last_epoch == continued["epoch"]
+        assert trainer.optimizer.param_groups[0]["lr"] == continued["lr"]
+        return out
+
+    trainer._update = round_
+    summary = trainer.train()
+    assert summary["fallback_refits"] == 2 and summary["fallback_kept"] == (2 if refit_better else 0)
+    # each round: its two chunks, then the refit's two; the extra chunks counted are the continued fit's
+    assert summary["updates"] == 2 * (6 + 6) and summary["extra_update_chunks"] == 2
+    assert not all(torch.equal(seen[1]["refit"][k], initial[k]) for k in initial)  # the refit did train

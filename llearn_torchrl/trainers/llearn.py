@@ -6,6 +6,7 @@ import math
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -46,7 +47,7 @@ SELECT_BY = ("rmse", "itae", "last")
 #: how each round's fit starts (``refit``): from the last round's weights on one learning-rate schedule over the run
 #: (``continue``, Algorithm 1), from them with the schedule started again (``restart``), or from the initial weights
 #: with a fresh optimiser and schedule (``reset``: every round fits all the data so far from scratch)
-REFIT = ("continue", "restart", "reset")
+REFIT = ("continue", "restart", "reset", "fallback")
 
 
 class LLearningTrainer:
@@ -116,6 +117,15 @@ class LLearningTrainer:
             again: each round fits all the data so far from scratch). With either of the last two the schedule is a
             round's, built over its most updates (``updates_per_iteration x max_update_chunks``), and the extra
             chunks go on down it, so a round that stops early at ``fit_tolerance`` stops at a higher rate.
+            ``"fallback"``: ``continue``, except that a round still short of ``fit_tolerance`` after its last chunk
+            fits the buffer again from the initial weights, with an optimiser of its own and the schedule
+            ``fresh_lr_scheduler(optimizer)`` over as many updates, and keeps whichever model has the lower force
+            relative error on the same batches of the buffer (``summary["fallback_refits"]`` / ``["fallback_kept"]``
+            count the rounds that refitted and those that kept the refit). The run's schedule then goes on where
+            it was.
+        fresh_lr_scheduler: ``fresh_lr_scheduler(optimizer) -> scheduler`` for ``refit="fallback"``'s refits (e.g. a
+            partial of :func:`~llearn_torchrl.trainers.make_lr_scheduler` over a round's most updates); ``None``:
+            a constant rate.
 
     A run interrupted between iterations continues from :meth:`state_dict`: build the same components with a
     collector for the remaining frames, call :meth:`load_state_dict`, then :meth:`train`.
@@ -167,6 +177,7 @@ class LLearningTrainer:
         fit_tolerance: float | None = None,
         max_update_chunks: int = 1,
         refit: str = "continue",
+        fresh_lr_scheduler: Callable[[torch.optim.Optimizer], Any] | None = None,
     ) -> None:
         if updates_per_iteration < 0:
             raise ValueError(f"updates_per_iteration: expected >= 0, got {updates_per_iteration}.")
@@ -193,7 +204,8 @@ class LLearningTrainer:
         self.transition_sink, self.noise_rule, self.potential_unit = transition_sink, noise_rule, potential_unit
         self.fit_tolerance = None if fit_tolerance is None else float(fit_tolerance)
         self.max_update_chunks = int(max_update_chunks)
-        self.refit = refit
+        self.refit, self.fresh_lr_scheduler = refit, fresh_lr_scheduler
+        self.fallback_refits = self.fallback_kept = 0
         # the weights a reset round starts from (the buffers, e.g. the energy and potential units, are kept)
         self._initial = {k: v.detach().clone() for k, v in controller.model.named_parameters()}
         self.extra_update_chunks = 0
@@ -233,6 +245,7 @@ class LLearningTrainer:
             "replay_buffer": self.replay_buffer.state_dict(), "iteration": self.iteration, "collected": self.collected,
             "validation_steps": self.validation_steps, "identification_steps": self.identification_steps,
             "updates": self.updates, "extra_update_chunks": self.extra_update_chunks,
+            "fallback_refits": self.fallback_refits, "fallback_kept": self.fallback_kept,
             "diverged_transitions": self.diverged_transitions, "scales": self.scales,
             "excitation_sigma": self.excitation_sigma, "best": self.best, "best_state": self.best_state,
             "history": self.history, "timer": dict(self.timer.totals), "initial_weights": self._initial,
@@ -262,6 +275,7 @@ class LLearningTrainer:
         self.best_state, self.history = state["best_state"], state["history"]
         self.excitation_sigma = state.get("excitation_sigma")
         self.extra_update_chunks = state.get("extra_update_chunks", 0)
+        self.fallback_refits, self.fallback_kept = state.get("fallback_refits", 0), state.get("fallback_kept", 0)
         self.timer.totals = dict(state["timer"])
         torch.set_rng_state(state["torch_rng"])
 
@@ -281,7 +295,7 @@ class LLearningTrainer:
     def _start_round(self) -> None:
         """Where ``refit`` asks for it, start the round's fit afresh: the schedule from its first step, and with
         ``reset`` the initial weights and an optimiser with no moments."""
-        if self.refit == "continue":
+        if self.refit in ("continue", "fallback"):
             return
         if self.refit == "reset":
             with torch.no_grad():
@@ -294,6 +308,26 @@ class LLearningTrainer:
 
     def _update(self) -> dict[str, float]:
         self._start_round()
+        # extra chunks hold the rate the run's schedule reached; a round that starts afresh has a schedule of its own,
+        # over all its chunks, and goes on down it
+        losses, rmses, relative = self._fit(self.lr_scheduler, extras_step=self.refit not in ("continue", "fallback"))
+        if self.refit == "fallback" and self._fit_short(relative):
+            refitted = self._fallback()
+            if refitted is not None:
+                losses, rmses, relative = refitted
+        if self.gain_rule is not None:
+            self._set_gains(self.gain_rule(self.controller.model))
+        if self.noise_rule is not None:
+            self.noise.sigma_init.copy_(torch.as_tensor(self.noise_rule(self.controller.model)))
+        if not losses:
+            return {}
+        return {"loss": float(torch.stack(losses).mean()), "force_rmse": float(torch.stack(rmses)[-10:].mean()),
+                "force_relative_error": float(torch.stack(relative)[-10:].mean())}
+
+    def _fit(self, scheduler, *, extras_step: bool) -> tuple[list, list, list]:
+        """One round's updates: a chunk of ``updates_per_iteration``, then extra chunks while the fit is short of
+        ``fit_tolerance`` (up to ``max_update_chunks`` in all); ``scheduler`` steps through the first chunk, and
+        through the extras too where ``extras_step``."""
         losses, rmses, relative = [], [], []
         for chunk in range(self.max_update_chunks):
             if chunk:
@@ -315,21 +349,49 @@ class LLearningTrainer:
                     torch.nn.utils.clip_grad_norm_(self.loss_module.parameters(), self.grad_clip)
                 self.optimizer.step()
                 self.updates += 1
-                # extra chunks hold the rate the run's schedule reached; a round that starts afresh has a schedule of
-                # its own, over all its chunks, and goes on down it
-                if self.lr_scheduler is not None and (not chunk or self.refit != "continue"):
-                    self.lr_scheduler.step()
+                if scheduler is not None and (not chunk or extras_step):
+                    scheduler.step()
                 losses.append(loss.detach())
                 rmses.append(out["force_rmse"])
                 relative.append(out["force_relative_error"])
-        if self.gain_rule is not None:
-            self._set_gains(self.gain_rule(self.controller.model))
-        if self.noise_rule is not None:
-            self.noise.sigma_init.copy_(torch.as_tensor(self.noise_rule(self.controller.model)))
-        if not losses:
-            return {}
-        return {"loss": float(torch.stack(losses).mean()), "force_rmse": float(torch.stack(rmses)[-10:].mean()),
-                "force_relative_error": float(torch.stack(relative)[-10:].mean())}
+        return losses, rmses, relative
+
+    def _fallback(self) -> tuple[list, list, list] | None:
+        """``refit="fallback"``: the continued fit fell short, so fit the buffer again from the initial weights
+        (an optimiser with no moments, the fresh schedule over the round's most updates) and keep the model with the
+        lower force relative error on the same batches of the buffer. Returns the refit's figures when it is kept."""
+        model = self.controller.model
+        continued = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        optimizer_state = copy.deepcopy(self.optimizer.state_dict())
+        rates = [group["lr"] for group in self.optimizer.param_groups]
+        batches = [self.replay_buffer.sample() for _ in range(8)]  # the one yardstick of both fits
+        before = self._relative_error(batches)
+        with torch.no_grad():
+            for name, value in model.named_parameters():
+                value.copy_(self._initial[name])
+        self.optimizer.state.clear()
+        for group, rate in zip(self.optimizer.param_groups, rates):
+            group["lr"] = group.get("initial_lr", rate)
+        fresh = None if self.fresh_lr_scheduler is None else self.fresh_lr_scheduler(self.optimizer)
+        extra = self.extra_update_chunks
+        figures = self._fit(fresh, extras_step=True)
+        self.extra_update_chunks = extra  # the refit's chunks are its own, counted as one fallback round
+        self.fallback_refits += 1
+        kept = self._relative_error(batches) < before
+        if kept:
+            self.fallback_kept += 1
+        else:
+            model.load_state_dict(continued)
+            self.optimizer.load_state_dict(optimizer_state)
+        # the run's schedule goes on where it was: the refit stepped a schedule of its own, so only the rate is back
+        for group, rate in zip(self.optimizer.param_groups, rates):
+            group["lr"] = rate
+        return figures if kept else None
+
+    def _relative_error(self, batches: list) -> float:
+        """The force relative error (RMS force error / RMS force) over ``batches``, averaged (not under no_grad:
+        the loss differentiates the Lagrangian to get its forces)."""
+        return float(torch.stack([self.loss_module(batch)["force_relative_error"].detach() for batch in batches]).mean())
 
     def _fit_short(self, relative: list[torch.Tensor]) -> bool:
         """Whether the round's fit is still short of ``fit_tolerance``: its force relative error over the last 10
@@ -469,7 +531,8 @@ class LLearningTrainer:
             "identification_steps": self.identification_steps, "diverged_transitions": self.diverged_transitions,
             "transitions_stored": len(self.replay_buffer), "validation_fitted": self.store_validation,
             "iterations": self.iteration, "updates": self.updates,
-            "extra_update_chunks": self.extra_update_chunks, "selected_iteration": self.best["iteration"],
+            "extra_update_chunks": self.extra_update_chunks, "fallback_refits": self.fallback_refits,
+            "fallback_kept": self.fallback_kept, "selected_iteration": self.best["iteration"],
             # issue 8's "no runaway": the mean validation RMSE of every iteration (inf where a rollout diverged)
             "validation_history": [float(h["rmse"]) for h in self.history],
             "train_time_s": times.get("collect", 0.0) + times.get("train", 0.0),
