@@ -14,7 +14,10 @@ RMSE(candidate) / validation RMSE(baseline) is below 1. No test figure enters th
         --envs planar3=planar:env.n_links=3 iiwa --max-env-ratio 1.05 --from DIR   # other plants, a per-plant guard
 
 ``--envs NAME[=ENV:OVERRIDE,...]`` replaces the two shipped envs (a label, the ``+env`` name and its overrides);
-``--max-env-ratio`` adds a second condition: no env's own geometric mean above it.
+``--max-env-ratio`` adds a second condition: no env's own geometric mean above it. ``--same-when FIELD``: where the
+candidate's eval.json has FIELD == 0 the candidate ran as the baseline would, by construction (e.g.
+``fallback_refits`` of ``algo.refit=fallback``: no round fell back), so the baseline is not run and the ratio is 1.
+With ``--from DIR`` a missing run is made in DIR/{env}-{label}-s{seed}/, so an interrupted selection goes on.
 """
 from __future__ import annotations
 
@@ -36,15 +39,15 @@ def parse_env(spec: str) -> tuple[str, str, list[str]]:
     return label, env, [o for o in overrides.split(",") if o]
 
 
-def validation_rmse(run: Path | None, env: str, seed: int, overrides: list[str]) -> float:
-    """The run's validation RMSE: read from ``run/eval.json`` when it exists, else a new run in this process."""
+def run_result(run: Path | None, env: str, seed: int, overrides: list[str]) -> dict:
+    """The run's eval.json: read from ``run/eval.json`` when it exists, else a new run in this process (into ``run``
+    when given, so that it is kept)."""
     if run is not None and (run / "eval.json").exists():
-        return float(json.loads((run / "eval.json").read_text())["validation"]["rmse"])
+        return json.loads((run / "eval.json").read_text())
     env, _, env_overrides = parse_env(env)
-    out = Path(tempfile.mkdtemp(prefix=f"select-{env}-{seed}-"))
-    result = run_training([f"+env={env}", *env_overrides, "algo=llearn", f"seed={seed}", *overrides, "algo.ablations=[]",
-                           "logger=none", "progress=false", "plot=false"], out)
-    return float(result["validation"]["rmse"])
+    out = run if run is not None else Path(tempfile.mkdtemp(prefix=f"select-{env}-{seed}-"))
+    return run_training([f"+env={env}", *env_overrides, "algo=llearn", f"seed={seed}", *overrides, "algo.ablations=[]",
+                         "logger=none", "progress=false", "plot=false"], out)
 
 
 def main() -> None:
@@ -59,6 +62,8 @@ def main() -> None:
     parser.add_argument("--envs", nargs="+", default=list(ENVS), help="NAME or NAME=ENV:OVERRIDE,... (see above)")
     parser.add_argument("--max-env-ratio", type=float, default=None, help="no env's geometric mean above this")
     parser.add_argument("--section", default="setting-selection")
+    parser.add_argument("--same-when", default=None, metavar="FIELD",
+                        help="the candidate's eval.json FIELD == 0 means it ran as the baseline: ratio 1, no baseline run")
     parser.add_argument("--write", action="store_true")
     args = parser.parse_args()
     labels = args.labels or args.values
@@ -67,13 +72,17 @@ def main() -> None:
         env = parse_env(spec)[0]
         for seed in args.seeds:
             extras = ([], args.candidate_extra)
-            value = [validation_rmse(None if args.source is None else args.source / f"{env}-{label}-s{seed}", spec,
-                                     seed, [*args.fixed, f"{args.override}={v}", *extra])
-                     for v, label, extra in zip(args.values, labels, extras)]
+            runs = [(None if args.source is None else args.source / f"{env}-{label}-s{seed}", spec, seed,
+                     [*args.fixed, f"{args.override}={v}", *extra]) for v, label, extra in zip(args.values, labels, extras)]
+            candidate = run_result(*runs[1])  # first: it may make the baseline's run unnecessary
+            same = args.same_when is not None and candidate.get(args.same_when) == 0
+            value = [float(candidate["validation"]["rmse"]) if same else float(run_result(*runs[0])["validation"]["rmse"]),
+                     float(candidate["validation"]["rmse"])]
             ratio = value[1] / value[0]
             ratios.append(ratio)
             per_env.setdefault(env, []).append(ratio)
-            rows.append(f"| {env} | {seed} | {value[0]:.4g} | {value[1]:.4g} | {ratio:.3f} |")
+            baseline = f"= candidate ({args.same_when} 0)" if same else f"{value[0]:.4g}"
+            rows.append(f"| {env} | {seed} | {baseline} | {value[1]:.4g} | {ratio:.3f} |")
     geo = lambda xs: math.exp(sum(math.log(r) for r in xs) / len(xs))  # noqa: E731
     mean, env_means = geo(ratios), {env: geo(xs) for env, xs in per_env.items()}
     base, cand = args.values
@@ -87,7 +96,9 @@ def main() -> None:
              f"{extra} (`algo.ablations=[]`, the rest default); {cand} becomes the default if the geometric mean of the "
              f"validation RMSE ratios {cand} / {base} is below 1"
              + (f" and no env's own geometric mean is above {args.max_env_ratio}" if args.max_env_ratio else "")
-             + ". No test figure enters the choice.", "",
+             + ". No test figure enters the choice."
+             + (f" Where the candidate's `{args.same_when}` is 0 it ran as the baseline would (by construction), so the "
+                "baseline was not run and the ratio is 1." if args.same_when else ""), "",
              f"| env | seed | validation RMSE, {base} | validation RMSE, {cand} | {cand} / {base} |",
              "|---|---|---|---|---|", *rows, "",
              "Geometric mean of the ratios per env: " + ", ".join(f"{e} {m:.4f}" for e, m in env_means.items()) + ".",
@@ -100,6 +111,7 @@ def main() -> None:
                                                 "fixed": args.fixed, "candidate_extra": args.candidate_extra,
                                                 "envs": args.envs, "ratios": ratios, "env_means": env_means,
                                                 "geometric_mean": mean, "max_env_ratio": args.max_env_ratio,
+                                                "same_when": args.same_when,
                                                 "choice": choice})
 
 

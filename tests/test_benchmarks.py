@@ -419,3 +419,27 @@ def test_a_tuned_l_learning_row_is_read_against_its_own_same_gains_oracle(monkey
     assert got["tuned_over_oracle"] == pytest.approx((2.0 * 4.0) ** 0.5)  # 2x and 4x its own oracle
     assert got["oracle_over_table"] == pytest.approx((0.5 * 0.25) ** 0.5)  # 1 / 2 and 2 / 8
     assert got["modelfree_over_oracle"] == pytest.approx((10.0 * 20.0) ** 0.5)  # 10 / 1 and 40 / 2
+
+
+def test_select_setting_takes_a_candidate_that_ran_as_the_baseline_without_running_the_baseline(
+        tmp_path, monkeypatch, capsys):
+    """``--same-when FIELD``: a candidate run whose FIELD is 0 ran as the baseline would, so its ratio is 1 and no
+    baseline run is made (here none exists: a run would fail the test); a candidate with FIELD > 0 is compared."""
+    for env, refits, rmse in (("planar5", 3, 0.25), ("arm2dof", 0, 0.002)):
+        run = tmp_path / f"{env}-fallback-s7"
+        run.mkdir()
+        (run / "eval.json").write_text(json.dumps({"validation": {"rmse": rmse}, "fallback_refits": refits}))
+    (tmp_path / "planar5-default-s7").mkdir()
+    (tmp_path / "planar5-default-s7" / "eval.json").write_text(json.dumps({"validation": {"rmse": 1.0}}))
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+
+    def no_run(*args, **kwargs):
+        raise AssertionError(f"no run was needed: {args}")
+
+    monkeypatch.setattr(importlib.import_module("select_setting"), "run_training", no_run)
+    _script(monkeypatch, "select_setting", "--override", "algo.refit", "--values", "continue", "fallback", "--labels",
+            "default", "fallback", "--envs", "planar5=planar:env.n_links=5", "arm2dof", "--from", str(tmp_path),
+            "--seeds", "7", "--same-when", "fallback_refits")
+    out = capsys.readouterr().out
+    assert "| planar5 | 7 | 1 | 0.25 | 0.250 |" in out and "| arm2dof | 7 | = candidate (fallback_refits 0) |" in out
+    assert "per env: planar5 0.2500, arm2dof 1.0000" in out and "the default `algo.refit` is **fallback**" in out
