@@ -395,6 +395,17 @@ def test_a_sweep_study_exports_its_best_validation_trial_and_peers_runs_it_as_a_
     tuned = {m.key: m for m in peers.plan_methods("arm2dof")}
     assert "residual_sac-tuned" not in tuned
     assert tuned["sac-tuned"].overrides == ("algo=sac", "algo.level=true", "algo.batch_size=256", "algo.lr=0.0002")
+    assert tuned["sac-tuned"].budgets == (10000, 50000)  # the RL rows also at the paper-protocol table's largest
+    # today's RL beside it: the paper-protocol SAC of table-arm2dof.json on the reference it trained on
+    (tmp_path / "results" / "table-arm2dof.json").write_text(json.dumps({"runs": {
+        "sac-sine-50000-sall": [{"rmse": 0.08}, {"rmse": 0.07}, {"rmse": 0.09}], "td3-sine-50000-sall": [{"rmse": 0.1}],
+        "llearn-sine-10000-sall": [{"rmse": 0.002}]}}))
+    paper = peers.paper_rl("arm2dof")
+    assert paper == {("sac", "sine", 50000): [0.08, 0.07, 0.09], ("td3", "sine", 50000): [0.1]}
+    summary = {"methods": {"sac-tuned": {50000: {"median": {"sine": 0.02, "chirp": 0.05}, "seeds": [0, 1, 2]}}}}
+    [line] = peers.against_paper_rl("arm2dof", summary, {"sac-tuned": "levelled SAC, tuned"}, ["sine", "chirp"], paper)
+    assert "levelled SAC, tuned 0.02 rad (median of 3 seeds" in line and "paper-protocol SAC 0.08 (median of 3" in line
+    assert line.endswith(": 0.25x.")
     text = sweep.render("arm2dof")
     row = next(line for line in text.splitlines() if line.startswith("| levelled SAC |"))
     assert "| 4 (40,000) | 0.01 (trial 2) | 0.025 |" in row  # four trials of 10,000 steps; their median
