@@ -44,7 +44,7 @@ def run_result(run: Path | None, env: str, seed: int, overrides: list[str]) -> d
     when given, so that it is kept)."""
     if run is not None and (run / "eval.json").exists():
         return json.loads((run / "eval.json").read_text())
-    env, _, env_overrides = parse_env(env)
+    _, env, env_overrides = parse_env(env)  # (label, +env name, overrides)
     out = run if run is not None else Path(tempfile.mkdtemp(prefix=f"select-{env}-{seed}-"))
     return run_training([f"+env={env}", *env_overrides, "algo=llearn", f"seed={seed}", *overrides, "algo.ablations=[]",
                          "logger=none", "progress=false", "plot=false"], out)

@@ -454,3 +454,18 @@ def test_select_setting_takes_a_candidate_that_ran_as_the_baseline_without_runni
     out = capsys.readouterr().out
     assert "| planar5 | 7 | 1 | 0.25 | 0.250 |" in out and "| arm2dof | 7 | = candidate (fallback_refits 0) |" in out
     assert "per env: planar5 0.2500, arm2dof 1.0000" in out and "the default `algo.refit` is **fallback**" in out
+
+
+def test_select_setting_runs_a_missing_run_on_the_labelled_plant_into_its_folder(tmp_path, monkeypatch):
+    """A labelled plant (``NAME=ENV:OVERRIDE,...``) runs as ``+env=ENV`` with its overrides, into ``--from``'s folder."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    select_setting = importlib.import_module("select_setting")
+    calls = []
+    monkeypatch.setattr(select_setting, "run_training",
+                        lambda overrides, out: calls.append((overrides, out)) or {"validation": {"rmse": 1.0}})
+    run = tmp_path / "planar5-fallback-s3"
+    assert select_setting.run_result(run, "planar5=planar:env.n_links=5,collector.total_frames=20000", 3,
+                                     ["algo.refit=fallback"]) == {"validation": {"rmse": 1.0}}
+    [(overrides, out)] = calls
+    assert overrides[:5] == ["+env=planar", "env.n_links=5", "collector.total_frames=20000", "algo=llearn", "seed=3"]
+    assert "algo.refit=fallback" in overrides and out == run
