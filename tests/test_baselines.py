@@ -287,11 +287,13 @@ def _check_levelled(result: dict, algo: str) -> None:
     assert ("law_gains" in result["scales"]) == (algo == "residual_sac")
 
 
-def test_tiny_levelled_sac_on_the_crazyflie_counts_every_plant_step(tmp_path):
-    """Issue 9's levelled RL on the drone: the split protocol through algo.build on the PyBullet quadrotor, with every
-    plant step counted: excitation, collection and the validation rollout (which may end early when the actor loses
-    the attitude, so the run can report fewer steps than it was allowed)."""
-    result = _run(tmp_path, "+env=crazyflie", "algo=sac", "algo.level=true", "collector.total_frames=400",
+@pytest.mark.parametrize("algo", [("algo=sac", "algo.level=true"), ("algo=residual_sac",)], ids=["sac", "residual_sac"])
+def test_tiny_levelled_rl_on_the_crazyflie_counts_every_plant_step(tmp_path, algo):
+    """Issue 9's levelled RL (and residual SAC, on the model-free law) on the drone: the split protocol through
+    algo.build on the PyBullet quadrotor, with every plant step counted: excitation, collection and the validation
+    rollout (which may end early when the actor loses the attitude, so the run can report fewer steps than it was
+    allowed)."""
+    result = _run(tmp_path, "+env=crazyflie", *algo, "collector.total_frames=400",
                   "algo.frames_per_batch=48", "algo.init_random_frames=48", "algo.batch_size=32", "algo.utd_ratio=0.1",
                   "algo.hidden_sizes=[16]", "env.num_envs=2", "algo.build.validations=1", "env.test_trajectories=[sine]",
                   "progress=false", "plot=false", "threads=1", "logger=none")
@@ -300,6 +302,7 @@ def test_tiny_levelled_sac_on_the_crazyflie_counts_every_plant_step(tmp_path):
     assert result["samples"] == result["identification_steps"] + result["collected"] + result["validation_steps"]
     assert 0 < result["identification_steps"] and 0 < result["validation_steps"] and result["samples"] <= 400
     assert result["collected"] > 0 and result["updates"] > 0 and "rmse" in result["validation"]
+    assert ("law_gains" in result["scales"]) == (algo[0] == "algo=residual_sac")
 
 
 def test_the_rl_sweep_composes_and_scores_on_validation():
