@@ -487,8 +487,9 @@ def commentary(summary: dict, labels: dict[str, str], refs: list[str], reach: di
                 lines.append(f"  Against its own same-gains ablations (the true model, and no model, with the tuned run's "
                              f"final gains; geometric mean over the references of the median ratio): "
                              f"{_fmt(own['tuned_over_oracle'])}x its oracle, whose ratio to this table's oracle is "
-                             f"{_fmt(own['oracle_over_table'])}; model-free {_fmt(own['modelfree_over_oracle'])}x that "
-                             "oracle.")
+                             f"{_fmt(own['oracle_over_table'])}; "
+                             + ("the model-free law with those gains diverged." if own["modelfree_over_oracle"] == math.inf
+                                else f"model-free {_fmt(own['modelfree_over_oracle'])}x that oracle."))
     if "modelfree" in methods:
         mf = next(iter(methods["modelfree"].values()))
         lines.append(f"- The model-free law's geometric-mean ratio to the oracle is {_fmt(mf['geomean_ratio'])} "
