@@ -418,3 +418,22 @@ def test_fallback_refits_a_short_round_from_the_start_and_keeps_the_better_fit(r
     # each round: its two chunks, then the refit's two; the extra chunks counted are the continued fit's
     assert summary["updates"] == 2 * (6 + 6) and summary["extra_update_chunks"] == 2
     assert not all(torch.equal(seen[1]["refit"][k], initial[k]) for k in initial)  # the refit did train
+
+
+def test_a_fallback_refit_that_blows_up_is_not_kept_and_the_run_goes_on():
+    trainer = _fallback_trainer(tolerance=1e-9)
+    initial = {k: v.clone() for k, v in trainer.controller.model.named_parameters()}
+    fit, calls = trainer._fit, []
+
+    def fit_then_blow_up(scheduler, *, extras_step):
+        calls.append(extras_step)
+        if len(calls) % 2 == 0:  # every refit (the second fit of a round) raises as a non-finite loss would
+            raise FloatingPointError("DeLaN loss became nan")
+        return fit(scheduler, extras_step=extras_step)
+
+    trainer._fit = fit_then_blow_up
+    summary = trainer.train()
+    assert summary["fallback_refits"] == 2 and summary["fallback_kept"] == 0 and len(calls) == 4
+    assert summary["updates"] == 2 * 6  # only the continued fits' updates ran
+    # the continued fit is back (the refit had reset the weights to the initial ones before it blew up)
+    assert not all(torch.equal(v, initial[k]) for k, v in trainer.controller.model.named_parameters())

@@ -374,10 +374,13 @@ class LLearningTrainer:
             group["lr"] = group.get("initial_lr", rate)
         fresh = None if self.fresh_lr_scheduler is None else self.fresh_lr_scheduler(self.optimizer)
         extra = self.extra_update_chunks
-        figures = self._fit(fresh, extras_step=True)
+        try:
+            figures = self._fit(fresh, extras_step=True)
+            kept = self._relative_error(batches) < before
+        except FloatingPointError:  # a refit that blows up is a refit not kept: the run goes on with its own fit
+            figures, kept = None, False
         self.extra_update_chunks = extra  # the refit's chunks are its own, counted as one fallback round
         self.fallback_refits += 1
-        kept = self._relative_error(batches) < before
         if kept:
             self.fallback_kept += 1
         else:
