@@ -59,10 +59,14 @@ def _complete(study) -> list:
     return [t for t in study.trials if t.state.name == "COMPLETE"] if study is not None else []
 
 
+def _storage(storage_dir: Path, env: str, method: str) -> str:
+    return f"sqlite:///{(storage_dir / (study_name(env, method) + '.db')).resolve()}"
+
+
 def run_study(env: str, method: str, trials: int, seed: int, storage_dir: Path) -> None:
     """Run the study's missing trials (none when ``trials`` have completed), one Hydra multirun."""
     storage_dir.mkdir(parents=True, exist_ok=True)
-    storage = f"sqlite:///{(storage_dir / (study_name(env, method) + '.db')).resolve()}"
+    storage = _storage(storage_dir, env, method)
     done = len(_complete(_load(storage, study_name(env, method))))
     if done >= trials:
         print(f"[sweep] {study_name(env, method)}: {done} trials done, nothing to run", flush=True)
@@ -79,7 +83,7 @@ def run_study(env: str, method: str, trials: int, seed: int, storage_dir: Path) 
 
 def export(env: str, method: str, storage_dir: Path, seed: int) -> dict:
     """The study's trials and best settings, written to ``sweeps/<env>_<method>.json``."""
-    storage = f"sqlite:///{(storage_dir / (study_name(env, method) + '.db')).resolve()}"
+    storage = _storage(storage_dir, env, method)
     study = _load(storage, study_name(env, method))
     trials = _complete(study)
     if not trials:

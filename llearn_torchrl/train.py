@@ -52,7 +52,7 @@ from llearn_torchrl.trainers.factories import (
     resolve_device,
 )
 from llearn_torchrl.trainers.identification import ConstantInertia, estimate_scales, excitation_samples, excite
-from llearn_torchrl.trainers.llearn import LLearningTrainer
+from llearn_torchrl.trainers.llearn import AFRESH, LLearningTrainer
 
 PROTOCOLS = ("split", "paper")
 ABLATIONS = ("oracle", "modelfree", "untrained", "mlp")
@@ -394,18 +394,16 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
     per_round = int(cfg.env.paper.updates_per_iteration if paper else algo.updates_per_iteration)
     refit = "continue" if paper else str(algo.get("refit", "continue"))
     chunks = 1 if paper else int(algo.get("max_update_chunks", 1))
-    # one schedule over the run's rounds, or (a round that starts its fit afresh) over one round's most updates
-    run_schedule = refit in ("continue", "fallback")
-    updates = (iterations + (1 if identification else 0)) * per_round if run_schedule else chunks * per_round
-    # refit=fallback's refits from the initial weights: the schedule a reset round would have
-    fresh = partial(make_lr_scheduler, total_updates=chunks * per_round, warmup_updates=algo.optim.warmup_updates,
-                    final_fraction=algo.optim.final_lr_fraction)
+    schedule = partial(make_lr_scheduler, warmup_updates=algo.optim.warmup_updates,
+                       final_fraction=algo.optim.final_lr_fraction)
+    # one schedule over the run's rounds, or (a round that starts its fit afresh) over one round's most updates, as
+    # refit=fallback's refits from the initial weights have too
+    round_updates = chunks * per_round
+    updates = round_updates if refit in AFRESH else (iterations + (1 if identification else 0)) * per_round
     trainer = LLearningTrainer(
         collector=collector, loss_module=loss,
         replay_buffer=make_replay_buffer(algo.buffer_size, algo.batch_size, device=device),
-        optimizer=optimizer, lr_scheduler=make_lr_scheduler(
-            optimizer, total_updates=updates, warmup_updates=algo.optim.warmup_updates,
-            final_fraction=algo.optim.final_lr_fraction),
+        optimizer=optimizer, lr_scheduler=schedule(optimizer, total_updates=updates),
         controller=controller, validation_env=controller.wrap_env(validation_env),
         updates_per_iteration=per_round, e_min=algo.e_min, grad_clip=algo.optim.grad_clip,
         logger=logger, progress=cfg.progress, noise=noise, on_iteration=_checkpointer(cfg, out_dir),
@@ -414,7 +412,8 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
         calibrate=bool(identification) and auto_inertia, potential_unit=str(algo.get("potential_unit", "energy")),
         transition_sink=None if recorder is None else lambda data: recorder.add(data.cpu()), noise_rule=noise_rule,
         fit_tolerance=None if paper else algo.get("fit_tolerance"),
-        max_update_chunks=chunks, refit=refit, fresh_lr_scheduler=fresh if refit == "fallback" else None,
+        max_update_chunks=chunks, refit=refit,
+        fresh_lr_scheduler=partial(schedule, total_updates=round_updates) if refit == "fallback" else None,
     )
     if state is not None:
         trainer.load_state_dict(state)

@@ -48,6 +48,9 @@ SELECT_BY = ("rmse", "itae", "last")
 #: (``continue``, Algorithm 1), from them with the schedule started again (``restart``), or from the initial weights
 #: with a fresh optimiser and schedule (``reset``: every round fits all the data so far from scratch)
 REFIT = ("continue", "restart", "reset", "fallback")
+#: the refits whose every round runs a schedule of its own (built over a round's most updates); the others run one
+#: schedule over the run
+AFRESH = ("restart", "reset")
 
 
 class LLearningTrainer:
@@ -295,7 +298,7 @@ class LLearningTrainer:
     def _start_round(self) -> None:
         """Where ``refit`` asks for it, start the round's fit afresh: the schedule from its first step, and with
         ``reset`` the initial weights and an optimiser with no moments."""
-        if self.refit in ("continue", "fallback"):
+        if self.refit not in AFRESH:
             return
         if self.refit == "reset":
             with torch.no_grad():
@@ -310,7 +313,7 @@ class LLearningTrainer:
         self._start_round()
         # extra chunks hold the rate the run's schedule reached; a round that starts afresh has a schedule of its own,
         # over all its chunks, and goes on down it
-        losses, rmses, relative = self._fit(self.lr_scheduler, extras_step=self.refit not in ("continue", "fallback"))
+        losses, rmses, relative = self._fit(self.lr_scheduler, extras_step=self.refit in AFRESH)
         if self.refit == "fallback" and self._fit_short(relative):
             refitted = self._fallback()
             if refitted is not None:
