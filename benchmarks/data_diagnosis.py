@@ -71,10 +71,12 @@ def diagnose(run: Path, calm: float = 2.0) -> dict:
         ref = task.reference(name)
         t = torch.arange(0.0, ref.duration, dt, dtype=torch.float64).unsqueeze(-1)
         qd = ref(t)[0].float()
-        _, _, g_hat = model.terms(qd, torch.zeros_like(qd))
-        _, _, g_true = true.terms(qd, torch.zeros_like(qd))
+        d_hat, _, g_hat = model.terms(qd, torch.zeros_like(qd))
+        d_true, _, g_true = true.terms(qd, torch.zeros_like(qd))
+        trace = lambda d: d.double().diagonal(dim1=-2, dim2=-1).sum(-1).mean().item()  # noqa: E731
         potential[name] = {"g_hat_rms": g_hat.double().pow(2).mean().sqrt().item(),
-                           "g_true_rms": g_true.double().pow(2).mean().sqrt().item()}
+                           "g_true_rms": g_true.double().pow(2).mean().sqrt().item(),
+                           "d_hat_trace": trace(d_hat), "d_true_trace": trace(d_true)}
     oracle = ev.get("ablations", {}).get("oracle", {})
     ratios = {k: ev["test"][k]["rmse"] / oracle[k]["rmse"] for k in ev["test"] if k in oracle}
     overrides = run / ".hydra" / "overrides.yaml"
@@ -91,10 +93,10 @@ def diagnose(run: Path, calm: float = 2.0) -> dict:
     }
 
 
-def render(rows: list[dict]) -> str:
+def render(rows: list[dict], title: str = "issue 7's Crazyflie gap") -> str:
     calm = rows[0]["calm"]
     lines = [
-        "## What the collected data carry (issue 7's Crazyflie gap)",
+        f"## What the collected data carry ({title})",
         "",
         f"Command: `{command()}` — {stamp()} — {machine()}.",
         "Per run: its overrides, the applied force's RMS (and the limit) and lag-1 autocorrelation over the recorded "
@@ -115,12 +117,19 @@ def render(rows: list[dict]) -> str:
                      f"{_fmt(r['force_autocorr'])} | {r['median_qdot_change']:.3g} | "
                      f"{_fmt(r['target_error_rms'])} ({r['calm_share']:.0%}) | {calm_err} |")
     names = list(dict.fromkeys(k for r in rows for k in r["potential"]))  # the union, in order: envs may differ
-    lines += ["", "G-hat RMS along each test reference (true G RMS in brackets), and the test RMSE / oracle (each "
-              "run's own env's references: a name two envs share, such as sine, is a different reference in each):", "",
+    lines += ["", "Along each test reference, the G-hat RMS and the mean trace of D-hat (the true model's in brackets), "
+              "and the test RMSE / oracle (- where the run scored no oracle; each run's own env's references: a name two "
+              "envs share, such as sine, is a different reference in each):", "",
               "| run | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+
+    def cell(r: dict, k: str) -> str:
+        p, ratio = r["potential"][k], r["ratio_to_oracle"].get(k)
+        trace = f", tr D {p['d_hat_trace']:.2g} [{p['d_true_trace']:.2g}]" if "d_hat_trace" in p else ""
+        return (f"G {p['g_hat_rms']:.2g} [{p['g_true_rms']:.2g}]{trace}; "
+                + ("-" if ratio is None else f"{ratio:.3g}x"))
+
     for r in rows:
-        cells = [f"{r['potential'][k]['g_hat_rms']:.2g} [{r['potential'][k]['g_true_rms']:.2g}]; "
-                 f"{r['ratio_to_oracle'].get(k, float('nan')):.3g}x" if k in r["potential"] else "-" for k in names]
+        cells = [cell(r, k) if k in r["potential"] else "-" for k in names]
         lines.append(f"| {r['run']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -130,12 +139,14 @@ def main() -> None:
     parser.add_argument("runs", nargs="+", type=Path)
     parser.add_argument("--calm", type=float, default=2.0, help="qdot change (rad/s) below which a step is calm")
     parser.add_argument("--write", action="store_true")
+    parser.add_argument("--section", default="data-diagnosis", help="docs/results.md section (and JSON) to write")
+    parser.add_argument("--title", default="issue 7's Crazyflie gap", help="what the diagnosis is of (the heading)")
     args = parser.parse_args()
     rows = [diagnose(run, args.calm) for run in args.runs]
-    markdown = render(rows)
+    markdown = render(rows, args.title)
     print(markdown)
     if args.write:
-        write_section("data-diagnosis", markdown, {"rows": rows})
+        write_section(args.section, markdown, {"rows": rows})
 
 
 if __name__ == "__main__":

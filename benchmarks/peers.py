@@ -128,10 +128,15 @@ TUNED = {"llearn": ("algo=llearn",), "sac": ("algo=sac", "algo.level=true"), "re
 # the budgets of a tuned row (default: the sweep's trial budget alone). The RL rows also run at the largest budget
 # this machine allows them (issue 9), the paper-protocol SAC / TD3 table's largest: settings chosen at 10,000 steps
 TUNED_BUDGETS = {"arm2dof": {"sac": (10000, 50000), "residual_sac": (10000, 50000)}}
+# issue 9: where a full sweep would not fit this machine, an env reuses another env's choices (the arm's, swept on its
+# validation references): env -> method -> (the swept env, the budgets). The Crazyflie's RL rows run at L-Learning's
+# budget there, 100,000 plant steps
+BORROWED = {"crazyflie": {"sac": ("arm2dof", (100000,)), "residual_sac": ("arm2dof", (100000,))}}
 
 
 def plan_methods(env: str) -> list[Method]:
-    """PLANS[env]'s methods, then a tuned row per exported study (benchmarks/results/sweeps/ENV_METHOD.json)."""
+    """PLANS[env]'s methods, then a tuned row per exported study (benchmarks/results/sweeps/ENV_METHOD.json), then a
+    row per study borrowed from another env (``BORROWED``)."""
     methods = list(PLANS[env]["methods"])
     for key, base in TUNED.items():
         best = sweep.best_overrides(env, key)
@@ -139,6 +144,12 @@ def plan_methods(env: str) -> list[Method]:
             trials = len(json.loads(sweep.sweep_path(env, key).read_text())["trials"])
             methods.append(Method(f"{key}-tuned", f"{sweep.LABELS[key]}, tuned ({trials}-trial sweep, sweeps-{env})",
                                   (*base, *best), TUNED_BUDGETS.get(env, {}).get(key, (10000,)), quick=False))
+    for key, (swept, budgets) in BORROWED.get(env, {}).items():
+        best = sweep.best_overrides(swept, key)
+        if best is not None:
+            trials = len(json.loads(sweep.sweep_path(swept, key).read_text())["trials"])
+            methods.append(Method(f"{key}-{swept}-tuned", f"{sweep.LABELS[key]}, {swept}'s tuned settings ({trials}-trial"
+                                  f" sweep, sweeps-{swept})", (*TUNED[key], *best), budgets, quick=False))
     return methods
 
 

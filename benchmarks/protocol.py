@@ -76,6 +76,17 @@ def runaway_line(found: dict) -> str:
             + (f" (not recorded for seeds {missing})" if missing else "") + ".")
 
 
+def fit_line(runs: list[dict]) -> str:
+    """Each seed's fit (``algo.refit``, the updates, and ``refit=fallback``'s rounds that refitted from the initial
+    weights and kept the refit), from its eval.json."""
+    refits = {r.get("refit", "not recorded") for r in runs}
+    per_seed = "; ".join(
+        f"seed {r['seed']}: {r['updates']} updates"
+        + (f", {r['fallback_refits']} rounds refitted, {r['fallback_kept']} refits kept"
+           if r.get("refit") == "fallback" else "") for r in runs)
+    return f"Fit: `algo.refit` {', '.join(sorted(refits))} ({per_seed})."
+
+
 def _median(values: list[float]) -> float:
     finite = [v for v in values if math.isfinite(v)]
     return statistics.median(finite) if len(finite) == len(values) else math.inf
@@ -113,7 +124,7 @@ def main() -> None:
         f"{first['validation_trajectory']} ({_validation_data(runs)}), scored on the test references below, none of "
         "which training or selection saw. Every row uses L-Learning's own final gains (from its learned model), so rows "
         "differ only in the model. "
-        f"Wall time per run (all rows): {mean_std([r['wall_s'] for r in runs])} s.", "",
+        f"Wall time per run (all rows): {mean_std([r['wall_s'] for r in runs])} s. {fit_line(runs)}", "",
         "Per test reference: RMSE / ITAE (mean ± std over seeds); ratio = the method's median over the oracle's; gap "
         "closed = (log RMSE_mf - log RMSE) / (log RMSE_mf - log RMSE_oracle), on the medians. A reference "
         f"**discriminates** when the oracle's RMSE is at least {DISCRIMINATES:g}x below the model-free law's.", "",

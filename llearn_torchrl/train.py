@@ -562,7 +562,7 @@ def _save_rollout(result, names, out_dir: Path) -> None:
 
 
 _SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "validation_fitted", "iterations", "iteration",
-                 "updates", "collected",
+                 "updates", "refit", "collected",
                  "validation_steps", "identification_steps", "selected_iteration", "excitation_sigma",
                  "extra_update_chunks", "fallback_refits", "fallback_kept", "validation_history",
                  # algo=sysid / adaptive (llearn_torchrl/baselines): the fit and the adaptation rate chosen

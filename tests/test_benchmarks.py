@@ -194,6 +194,11 @@ def test_the_protocol_table_reports_validation_runaways_after_the_first_iteratio
                                             "recorded for seeds [2]).")
     assert "on any seed." in protocol.runaway_line(protocol.runaway(runs[:1]))
     assert protocol.runaway_line({0: None}).endswith("not recorded (runs made before `validation_history` existed).")
+    fits = [{"seed": 0, "refit": "fallback", "updates": 12, "fallback_refits": 2, "fallback_kept": 1},
+            {"seed": 1, "refit": "fallback", "updates": 9, "fallback_refits": 0, "fallback_kept": 0}]
+    assert protocol.fit_line(fits) == ("Fit: `algo.refit` fallback (seed 0: 12 updates, 2 rounds refitted, 1 refits "
+                                       "kept; seed 1: 9 updates, 0 rounds refitted, 0 refits kept).")
+    assert protocol.fit_line([{"seed": 0, "updates": 5}]) == "Fit: `algo.refit` not recorded (seed 0: 5 updates)."
 
 
 def test_the_planar_peers_table_reads_l_learning_from_the_planar3_protocol_runs(tmp_path, monkeypatch):
@@ -296,14 +301,18 @@ def test_data_diagnosis_reads_a_runs_log_against_the_true_model(tmp_path, monkey
     run_in_process(tmp_path / "run", "+env=arm2dof", ONE_VALIDATION, "collector.total_frames=480", "collector.iterations=1",
                    "algo.updates_per_iteration=5", "env.test_trajectories=[quintic]", "algo.ablations=[oracle]",
                    "save_dataset=true", "logger=none", "plot=false", "progress=false", "threads=1")
-    _script(monkeypatch, "data_diagnosis", str(tmp_path / "run"))
+    _script(monkeypatch, "data_diagnosis", str(tmp_path / "run"), "--title", "the arm's log")
     module = importlib.import_module("data_diagnosis")
     row = module.diagnose(tmp_path / "run")
-    assert "| run | `` |" in capsys.readouterr().out  # no .hydra folder: no overrides to show
+    out = capsys.readouterr().out
+    assert "| run | `` |" in out  # no .hydra folder: no overrides to show
+    assert "## What the collected data carry (the arm's log)" in out
     assert all(-1 <= a <= 1 for a in row["force_autocorr"]) and row["steps"] > 400
     # the log is the plant's own: its finite-difference targets sit within a few per cent of the true torque
     assert all(e < 0.05 * f for e, f in zip(row["target_error_rms"], row["force_rms"])), row
     assert row["potential"]["quintic"]["g_true_rms"] > 1.0 and set(row["ratio_to_oracle"]) == {"quintic"}
+    assert row["potential"]["quintic"]["d_true_trace"] > 0 and row["potential"]["quintic"]["d_hat_trace"] > 0
+    assert "tr D " in out
 
 
 def test_select_setting_applies_its_rule_to_validation_figures_only(tmp_path, monkeypatch, capsys):
@@ -396,6 +405,10 @@ def test_a_sweep_study_exports_its_best_validation_trial_and_peers_runs_it_as_a_
     assert "residual_sac-tuned" not in tuned
     assert tuned["sac-tuned"].overrides == ("algo=sac", "algo.level=true", "algo.batch_size=256", "algo.lr=0.0002")
     assert tuned["sac-tuned"].budgets == (10000, 50000)  # the RL rows also at the paper-protocol table's largest
+    # the Crazyflie reuses the arm's choices, at its own L-Learning budget; no arm study, no borrowed row
+    borrowed = {m.key: m for m in peers.plan_methods("crazyflie")}
+    assert borrowed["sac-arm2dof-tuned"].overrides == tuned["sac-tuned"].overrides
+    assert borrowed["sac-arm2dof-tuned"].budgets == (100000,) and "residual_sac-arm2dof-tuned" not in borrowed
     # today's RL beside it: the paper-protocol SAC of table-arm2dof.json on the reference it trained on
     (tmp_path / "results" / "table-arm2dof.json").write_text(json.dumps({"runs": {
         "sac-sine-50000-sall": [{"rmse": 0.08}, {"rmse": 0.07}, {"rmse": 0.09}], "td3-sine-50000-sall": [{"rmse": 0.1}],

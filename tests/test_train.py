@@ -39,10 +39,11 @@ def _train(tmp_path, *overrides, check=True):
 @pytest.mark.slow
 def test_tiny_llearn_run_writes_outputs_and_checkpoint_reloads(tmp_path):
     # in-process: the command itself is covered by the wandb, invalid-configuration, multirun and resume tests
-    # refit=fallback with a tolerance no round meets: every round (the identification's, two collections') refits
-    _run(tmp_path, "+env=arm2dof", *SPLIT, "algo.refit=fallback", "algo.fit_tolerance=1e-9")
+    # the default refit=fallback with a tolerance no round meets: every round (the identification's, two
+    # collections') refits
+    _run(tmp_path, "+env=arm2dof", *SPLIT, "algo.fit_tolerance=1e-9")
     result = json.loads((tmp_path / "eval.json").read_text())
-    assert result["fallback_refits"] == 3 and 0 <= result["fallback_kept"] <= 3
+    assert result["refit"] == "fallback" and result["fallback_refits"] == 3 and 0 <= result["fallback_kept"] <= 3
     assert result["updates"] == 3 * 2 * 4 * 3 and result["extra_update_chunks"] == 3 * 3  # 4 chunks each, twice
     assert {"env", "trajectory", "algo", "seed", "samples", "rmse", "itae", "train_time_s", "wall_s", "test",
             "ablations", "gains", "scales"} <= result.keys()

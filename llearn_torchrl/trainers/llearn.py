@@ -536,7 +536,7 @@ class LLearningTrainer:
             **self.best, "samples": self.samples, "collected": self.collected, "validation_steps": self.validation_steps,
             "identification_steps": self.identification_steps, "diverged_transitions": self.diverged_transitions,
             "transitions_stored": len(self.replay_buffer), "validation_fitted": self.store_validation,
-            "iterations": self.iteration, "updates": self.updates,
+            "iterations": self.iteration, "updates": self.updates, "refit": self.refit,
             "extra_update_chunks": self.extra_update_chunks, "fallback_refits": self.fallback_refits,
             "fallback_kept": self.fallback_kept, "selected_iteration": self.best["iteration"],
             # issue 8's "no runaway": the mean validation RMSE of every iteration (inf where a rollout diverged)

@@ -26,12 +26,13 @@ fit_tolerance: 0.05      # fit to a tolerance, a relative force error (RMS error
 max_update_chunks: 4     # above it, up to this many chunks of updates_per_iteration in all, the extras at the rate
                          # the schedule reached (null: one chunk, a fixed count). Chosen on validation, unused seeds
                          # (docs/results.md, fit-tolerance-selection)
-refit: continue          # how each round's fit starts: continue (the last weights, one lr schedule over the run,
+refit: fallback          # how each round's fit starts: continue (the last weights, one lr schedule over the run,
                          # Algorithm 1) | restart (the last weights, the schedule again) | reset (the initial weights,
                          # a fresh optimiser and schedule: every round fits all the data so far from scratch); with
                          # restart / reset the schedule spans a round's max_update_chunks x updates_per_iteration |
                          # fallback (continue; a round still short of fit_tolerance after its chunks fits again
-                         # from the initial weights, as reset would, and keeps the better fit of the two)
+                         # from the initial weights, as reset would, and keeps the better fit of the two). fallback
+                         # chosen on validation, unused seeds (docs/results.md, refit-fallback-selection: 0.748)
 e_min: 0.0               # E_min of Algorithm 1: stop once the validation RMSE is below it (0 = never)
 select_by: rmse          # the model kept: best validation rmse | itae (mean over the validation references) | last
 store_validation: false  # fit on the validation rollouts too (counted either way). false: the validation references
