@@ -93,7 +93,10 @@ def diagnose(run: Path, calm: float = 2.0) -> dict:
     }
 
 
-def render(rows: list[dict], title: str = "issue 7's Crazyflie gap") -> str:
+TITLE = "issue 7's Crazyflie gap"  # the first diagnosis, section data-diagnosis
+
+
+def render(rows: list[dict], title: str = TITLE) -> str:
     calm = rows[0]["calm"]
     lines = [
         f"## What the collected data carry ({title})",
@@ -140,7 +143,7 @@ def main() -> None:
     parser.add_argument("--calm", type=float, default=2.0, help="qdot change (rad/s) below which a step is calm")
     parser.add_argument("--write", action="store_true")
     parser.add_argument("--section", default="data-diagnosis", help="docs/results.md section (and JSON) to write")
-    parser.add_argument("--title", default="issue 7's Crazyflie gap", help="what the diagnosis is of (the heading)")
+    parser.add_argument("--title", default=TITLE, help="what the diagnosis is of (the heading)")
     args = parser.parse_args()
     rows = [diagnose(run, args.calm) for run in args.runs]
     markdown = render(rows, args.title)

@@ -138,18 +138,18 @@ def plan_methods(env: str) -> list[Method]:
     """PLANS[env]'s methods, then a tuned row per exported study (benchmarks/results/sweeps/ENV_METHOD.json), then a
     row per study borrowed from another env (``BORROWED``)."""
     methods = list(PLANS[env]["methods"])
-    for key, base in TUNED.items():
-        best = sweep.best_overrides(env, key)
-        if best is not None:
-            trials = len(json.loads(sweep.sweep_path(env, key).read_text())["trials"])
-            methods.append(Method(f"{key}-tuned", f"{sweep.LABELS[key]}, tuned ({trials}-trial sweep, sweeps-{env})",
-                                  (*base, *best), TUNED_BUDGETS.get(env, {}).get(key, (10000,)), quick=False))
-    for key, (swept, budgets) in BORROWED.get(env, {}).items():
+    rows = [(key, env, TUNED_BUDGETS.get(env, {}).get(key, (10000,))) for key in TUNED]
+    rows += [(key, swept, budgets) for key, (swept, budgets) in BORROWED.get(env, {}).items()]
+    for key, swept, budgets in rows:
         best = sweep.best_overrides(swept, key)
-        if best is not None:
-            trials = len(json.loads(sweep.sweep_path(swept, key).read_text())["trials"])
-            methods.append(Method(f"{key}-{swept}-tuned", f"{sweep.LABELS[key]}, {swept}'s tuned settings ({trials}-trial"
-                                  f" sweep, sweeps-{swept})", (*TUNED[key], *best), budgets, quick=False))
+        if best is None:
+            continue
+        trials = len(json.loads(sweep.sweep_path(swept, key).read_text())["trials"])
+        own = swept == env
+        label = sweep.LABELS[key] + (", tuned" if own else f", {swept}'s tuned settings")
+        methods.append(Method(f"{key}-tuned" if own else f"{key}-{swept}-tuned",
+                              f"{label} ({trials}-trial sweep, sweeps-{swept})", (*TUNED[key], *best), budgets,
+                              quick=False))
     return methods
 
 
