@@ -34,13 +34,14 @@ def test_a_users_own_task_trains_from_the_command_with_a_yaml_beside_its_class(t
     monkeypatch.setattr(sys, "argv", [
         "train", f"--config-path={CONFIGS}", "+env=my_robot", f"hydra.searchpath=[file://{tmp_path / 'conf'}]",
         f"hydra.run.dir={tmp_path / 'run'}", "algo.ablations=[oracle,modelfree]", "algo.updates_per_iteration=100",
+        "algo.fit_tolerance=null",  # a fixed count of updates: the command and the roles are under test, not the fit
         "logger=none", "plot=false", "progress=false", "hydra/job_logging=disabled", "hydra/hydra_logging=disabled"])
     train.main()
     result = json.loads((tmp_path / "run" / "eval.json").read_text())
     # the roles came from the task's own defaults; the budget was spent and counted
     assert result["env"] == "pendulum" and result["train_trajectory"] == "family"
     assert result["test_trajectories"] == ["swing"] and result["samples"] == 1500
-    assert result["rmse"] < result["ablations"]["modelfree"]["swing"]["rmse"]
+    assert result["rmse"] < result["ablations"]["modelfree"]["swing"]["rmse"], (result["rmse"], result["ablations"])
 
 
 @pytest.mark.parametrize("name", sorted(ENVS))
@@ -70,7 +71,8 @@ def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
     result = run_in_process(tmp_path, "+env=planar", "env.n_links=3", "collector.total_frames=1500", "collector.iterations=2",
                             "algo.updates_per_iteration=20", "env.test_trajectories=[fast_sine]",
                             "algo.noise_shape=inertia", "algo.model.learn_energy_scale=true",
-                            "algo.ablations=[oracle]", "logger=none", "plot=false", "progress=false")
+                            "algo.ablations=[oracle]", "algo.fit_tolerance=null",  # the fit is not under test here
+                            "logger=none", "plot=false", "progress=false")
     assert result["env"] == "planar" and len(result["gains"]["Lambda"]) == 3
     assert result["samples"] == result["identification_steps"] + result["collected"] + result["validation_steps"] <= 1500
     assert result["ablations"]["oracle"]["fast_sine"]["rmse"] < 0.01

@@ -231,6 +231,11 @@ def test_api_doc_deployment_example_runs(tmp_path, tiny_paper_run):
     code = _doc_block("## Deploying the controller")
     code = code.replace("outputs/.../checkpoint.pt", str(tiny_paper_run / "checkpoint.pt"))
     code = code.replace('"controller.pt2"', repr(str(tmp_path / "controller.pt2")))
+    # graph capture (what a break in the step would fail) without inductor's C++ build, 20 s of the suite here;
+    # benchmarks/perf.py compiles the same step with the default backend
+    compiled = "torch.compile(step, fullgraph=True)"
+    assert compiled in code
+    code = code.replace(compiled, 'torch.compile(step, fullgraph=True, backend="aot_eager")')
     namespace: dict = {}
     exec(compile(code, "docs/api.md", "exec"), namespace)
     assert namespace["u"].shape == (1, 2) and torch.isfinite(namespace["u"]).all()

@@ -32,7 +32,7 @@ from tqdm.auto import tqdm
 from llearn_torchrl.baselines.common import BaselineRun, rl_env
 from llearn_torchrl.envs.registry import make_env
 from llearn_torchrl.evaluation import evaluate_tracking
-from llearn_torchrl.trainers.factories import make_replay_buffer
+from llearn_torchrl.trainers.factories import load_replay_buffer_state, make_replay_buffer, replay_buffer_state
 from llearn_torchrl.trainers.llearn import Timer
 
 _ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
@@ -218,7 +218,7 @@ def train_off_policy(agent: OffPolicyAgent, collector: Collector, replay_buffer:
         agent.loss_module.load_state_dict(state["loss_module"])
         for opt, saved in zip(agent.optimizers, state["optimizers"], strict=True):
             opt.load_state_dict(saved)
-        replay_buffer.load_state_dict(state["replay_buffer"])
+        load_replay_buffer_state(replay_buffer, state["replay_buffer"])
         frames, updates, timer.totals = state["frames"], state["updates"], dict(state["timer"])
         torch.set_rng_state(state["torch_rng"])
     next_eval = (frames // eval_interval + 1) * eval_interval if eval_interval > 0 else 0
@@ -226,7 +226,7 @@ def train_off_policy(agent: OffPolicyAgent, collector: Collector, replay_buffer:
 
     def get_state() -> dict:
         return {"loss_module": agent.loss_module.state_dict(), "optimizers": [o.state_dict() for o in agent.optimizers],
-                "replay_buffer": replay_buffer.state_dict(), "frames": frames, "updates": updates,
+                "replay_buffer": replay_buffer_state(replay_buffer), "frames": frames, "updates": updates,
                 "timer": dict(timer.totals), "torch_rng": torch.get_rng_state()}
 
     bar = tqdm(total=frames + collector.total_frames, initial=frames, disable=not progress, desc="RL", unit="frames")

@@ -112,6 +112,32 @@ def make_replay_buffer(size: int, batch_size: int, device: str | torch.device = 
     )
 
 
+def replay_buffer_state(buffer: TensorDictReplayBuffer) -> dict:
+    """The buffer's state with only its filled rows: a lazy storage holds its whole capacity (10^6 transitions by
+    default, 48 MB on the arm) from the first write, and a checkpoint need not. A buffer that has wrapped keeps all."""
+    state = buffer.state_dict()
+    storage, filled = state["_storage"], len(buffer)
+    if storage.get("initialized") and filled < buffer.storage.max_size:
+        rows = buffer.storage._storage[:filled].clone()  # a TensorDict: it keeps its batch size, unlike a state dict
+        state["_storage"] = {**storage, "_storage": rows, "filled_rows": filled}
+    return state
+
+
+def load_replay_buffer_state(buffer: TensorDictReplayBuffer, state: dict) -> None:
+    """:func:`replay_buffer_state`'s inverse: the filled rows back into a storage of this buffer's capacity."""
+    storage = state["_storage"]
+    if "filled_rows" in storage:
+        rows, capacity = storage["_storage"], buffer.storage.max_size
+        if len(rows) > capacity:
+            raise ValueError(f"the saved replay buffer holds {len(rows)} transitions, more than this buffer's "
+                             f"capacity {capacity}: resume with the same algo.buffer_size")
+        full = torch.zeros_like(rows[:1]).expand(capacity).clone()
+        full[: len(rows)] = rows
+        storage = {k: v for k, v in storage.items() if k != "filled_rows"}
+        state = {**state, "_storage": {**storage, "_storage": full.state_dict()}}
+    buffer.load_state_dict(state)
+
+
 def make_optimizer(model: torch.nn.Module, *, lr: float, weight_decay: float = 0.0) -> torch.optim.Optimizer:
     """Adam; the fused kernel where the parameters allow it (a few ops per step instead of ~10 per tensor)."""
     params = list(model.parameters())

@@ -17,6 +17,7 @@ from tqdm.auto import tqdm
 from llearn_torchrl.evaluation import SuiteResult, evaluate_suite
 from llearn_torchrl.modules.controller import LyapunovController
 from llearn_torchrl.objectives.delan_loss import DeLaNLoss
+from llearn_torchrl.trainers.factories import load_replay_buffer_state, replay_buffer_state
 from llearn_torchrl.trainers.identification import POTENTIAL_UNITS, estimate_scales, potential_unit
 
 
@@ -245,7 +246,7 @@ class LLearningTrainer:
             "loss": self.loss_module.state_dict(), "optimizer": self.optimizer.state_dict(),
             "noise": None if self.noise is None else self.noise.state_dict(),
             "lr_scheduler": None if self.lr_scheduler is None else self.lr_scheduler.state_dict(),
-            "replay_buffer": self.replay_buffer.state_dict(), "iteration": self.iteration, "collected": self.collected,
+            "replay_buffer": replay_buffer_state(self.replay_buffer), "iteration": self.iteration, "collected": self.collected,
             "validation_steps": self.validation_steps, "identification_steps": self.identification_steps,
             "updates": self.updates, "extra_update_chunks": self.extra_update_chunks,
             "fallback_refits": self.fallback_refits, "fallback_kept": self.fallback_kept,
@@ -271,7 +272,7 @@ class LLearningTrainer:
             self.noise.load_state_dict(state["noise"])
         if self.lr_scheduler is not None and state["lr_scheduler"] is not None:
             self.lr_scheduler.load_state_dict(state["lr_scheduler"])
-        self.replay_buffer.load_state_dict(state["replay_buffer"])
+        load_replay_buffer_state(self.replay_buffer, state["replay_buffer"])
         self.iteration, self.collected, self.updates = state["iteration"], state["collected"], state["updates"]
         self.validation_steps, self.identification_steps = state["validation_steps"], state["identification_steps"]
         self.diverged_transitions, self.scales, self.best = state["diverged_transitions"], state["scales"], state["best"]
