@@ -26,16 +26,14 @@ from llearn_torchrl.envs import TrajectoryStack
 from llearn_torchrl.envs.registry import make_task
 from llearn_torchrl.evaluation import evaluate_suite
 from llearn_torchrl.objectives import DeLaNLoss
-from llearn_torchrl.trainers.factories import make_lr_scheduler, make_optimizer
+from llearn_torchrl.trainers.factories import make_lr_scheduler, make_optimizer, replay_buffer_rows
 
 
 def _buffer(trainer: dict) -> TensorDict:
     """The run's stored transitions, as the trainer's loss reads them."""
-    storage = trainer["replay_buffer"]["_storage"]
-    data, length = storage["_storage"], storage["_len"]
-    return TensorDict({"q": data["q"][:length], "qdot": data["qdot"][:length], "action": data["next.u_applied"][:length],
-                       "next": {"q": data["next.q"][:length], "qdot": data["next.qdot"][:length]}},
-                      batch_size=[length])
+    rows = replay_buffer_rows(trainer["replay_buffer"])
+    return TensorDict({"q": rows["q"], "qdot": rows["qdot"], "action": rows["next", "u_applied"],
+                       "next": {"q": rows["next", "q"], "qdot": rows["next", "qdot"]}}, batch_size=rows.batch_size)
 
 
 def _fit(controller, data: TensorDict, trainer: dict, algo: dict, updates: int, seed: int) -> float:

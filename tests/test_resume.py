@@ -66,7 +66,12 @@ def test_the_saved_buffer_holds_its_filled_rows_and_loads_back_exactly():
     buffer of the same capacity it samples and grows as the saved one does. A wrapped buffer is saved whole."""
     from tensordict import TensorDict
 
-    from llearn_torchrl.trainers.factories import load_replay_buffer_state, make_replay_buffer, replay_buffer_state
+    from llearn_torchrl.trainers.factories import (
+        load_replay_buffer_state,
+        make_replay_buffer,
+        replay_buffer_rows,
+        replay_buffer_state,
+    )
 
     def rows(n):
         return TensorDict({"q": torch.randn(n, 2), ("next", "q"): torch.randn(n, 2)}, [n])
@@ -90,3 +95,7 @@ def test_the_saved_buffer_holds_its_filled_rows_and_loads_back_exactly():
     wrapped = make_replay_buffer(5, 4)
     wrapped.extend(rows(7))
     assert "filled_rows" not in replay_buffer_state(wrapped)["_storage"]
+    # what a reader of a checkpoint gets, from either form
+    for form in (replay_buffer_state(saved), saved.state_dict()):
+        read = replay_buffer_rows(form)
+        assert read.batch_size == (13,) and (read["next", "q"] == saved[:13]["next", "q"]).all()

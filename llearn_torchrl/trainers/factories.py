@@ -5,6 +5,7 @@ import math
 from collections.abc import Callable, Sequence
 
 import torch
+from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -136,6 +137,16 @@ def load_replay_buffer_state(buffer: TensorDictReplayBuffer, state: dict) -> Non
         storage = {k: v for k, v in storage.items() if k != "filled_rows"}
         state = {**state, "_storage": {**storage, "_storage": full.state_dict()}}
     buffer.load_state_dict(state)
+
+
+def replay_buffer_rows(state: dict) -> TensorDict:
+    """The filled rows of a saved replay buffer (:func:`replay_buffer_state`'s, or a TorchRL ``state_dict()``'s, whose
+    storage is a flat state dict of the whole capacity) as one TensorDict."""
+    storage = state["_storage"]
+    if "filled_rows" in storage:
+        return storage["_storage"]
+    flat, length = storage["_storage"], storage["_len"]
+    return TensorDict({tuple(k.split(".")): v[:length] for k, v in flat.items()}, batch_size=[length])
 
 
 def make_optimizer(model: torch.nn.Module, *, lr: float, weight_decay: float = 0.0) -> torch.optim.Optimizer:

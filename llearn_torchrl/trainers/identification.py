@@ -99,9 +99,12 @@ def excite(env: TrackingEnvBase, steps: int, sigma, *, generator: torch.Generato
     return data.reshape(systems, steps // systems)
 
 
+INERTIA_FITS = ("forward", "inverse")
+
+
 @torch.no_grad()
 def estimate_scales(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor, u: torch.Tensor,
-                    angular: torch.Tensor | None = None) -> dict:
+                    angular: torch.Tensor | None = None, inertia_fit: str = "forward") -> dict:
     r"""Typical inertia, force, velocity and acceleration of a plant, from samples ``(q, qdot, qddot, u)``.
 
     One least-squares fit of :math:`u \approx M \ddot q + b + K \dot q + P \phi(q)`, with
@@ -110,6 +113,14 @@ def estimate_scales(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor, u:
     eigenvalues the inertia scale (the DeLaN's ``energy_scale``). A joint fit matters: a per-coordinate one would
     leave the coupling :math:`M_{ij} \ddot q_j` out and bias every :math:`M_{ii}`. If no eigenvalue is positive it falls back to
     :math:`\mathrm{rms}(u) / \mathrm{rms}(\ddot q)`. The other scales are per-coordinate RMS values (floored).
+
+    ``inertia_fit="inverse"`` (beyond the paper) fits the other way round, :math:`\ddot q \approx A u + \dots` on the
+    same state features, and takes :math:`M = \mathrm{sym}(A)^{-1}`. Under open-loop excitation the force is drawn
+    independently of the state, so :math:`A` estimates the mean :math:`D^{-1}` without bias, whereas the forward fit
+    regresses on :math:`\ddot q`, whose gravity- and Coriolis-driven part the features do not explain: that part
+    attenuates :math:`M` (errors in the regressor). Where :math:`\mathrm{sym}(A)` is not positive definite (a
+    direction the forces barely move), :math:`M` keeps its eigenvectors and inverts the positive eigenvalues only,
+    and the scale is their geometric mean; ``inertia_fit`` in the result says which fit was used.
 
     Examples:
         >>> import torch
@@ -120,13 +131,22 @@ def estimate_scales(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor, u:
         >>> [round(m, 3) for m in scales["diagonal_inertia"]]
         [2.0, 0.5]
     """
+    if inertia_fit not in INERTIA_FITS:
+        raise ValueError(f"inertia_fit: expected one of {INERTIA_FITS}, got {inertia_fit!r}.")
     q, qdot, qddot, u = (x.reshape(-1, x.shape[-1]).to(torch.float64) for x in (q, qdot, qddot, u))
     n = q.shape[-1]
-    coef = torch.linalg.lstsq(constant_inertia_features(q, qdot, qddot, angular), u).solution  # [features, n]
-    M = coef[:n].T
-    M = 0.5 * (M + M.T)
-    eig = torch.linalg.eigvalsh(M)
-    positive = eig[eig > 0]
+    features = constant_inertia_features(q, qdot, qddot, angular)  # [samples, features], qddot first
+    if inertia_fit == "forward":
+        M = torch.linalg.lstsq(features, u).solution[:n].T  # u = M qddot + ...
+        M = 0.5 * (M + M.T)
+        eig = torch.linalg.eigvalsh(M)
+        positive = eig[eig > 0]
+    else:
+        A = torch.linalg.lstsq(torch.cat([u, features[:, n:]], -1), qddot).solution[:n].T  # qddot = A u + ...
+        inv_eig, vec = torch.linalg.eigh(0.5 * (A + A.T))
+        eig = torch.where(inv_eig > 0, 1.0 / inv_eig, inv_eig)  # a direction with no positive response: left < 0
+        M = vec @ torch.diag(eig) @ vec.T
+        positive = eig[eig > 0]
     rms = lambda x: x.pow(2).mean(0).sqrt()  # noqa: E731
     if positive.numel() and torch.isfinite(positive).all():
         inertia = float(positive.log().mean().exp())
@@ -135,6 +155,7 @@ def estimate_scales(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor, u:
     floor = lambda x: x.clamp_min(1e-6 * float(x.max().clamp_min(1e-30)))  # noqa: E731
     return {
         "inertia_scale": inertia, "inertia_matrix": M.tolist(), "diagonal_inertia": torch.diagonal(M).tolist(),
+        "inertia_fit": inertia_fit,
         "force_scale": floor(rms(u)).tolist(),
         "velocity_scale": floor(rms(qdot)).tolist(), "acceleration_scale": floor(rms(qddot)).tolist(),
     }
@@ -219,5 +240,5 @@ def excitation_samples(task, reference: str, steps: int, sigma, *, systems: int,
     return probe.samples(data[~data["next", "terminated"].reshape(-1)])
 
 
-__all__ = ["POTENTIAL_UNITS", "ConstantInertia", "constant_inertia_features", "estimate_scales", "excitation_samples",
-           "excite", "potential_unit"]
+__all__ = ["INERTIA_FITS", "POTENTIAL_UNITS", "ConstantInertia", "constant_inertia_features", "estimate_scales",
+           "excitation_samples", "excite", "potential_unit"]

@@ -18,7 +18,7 @@ from llearn_torchrl.evaluation import SuiteResult, evaluate_suite
 from llearn_torchrl.modules.controller import LyapunovController
 from llearn_torchrl.objectives.delan_loss import DeLaNLoss
 from llearn_torchrl.trainers.factories import load_replay_buffer_state, replay_buffer_state
-from llearn_torchrl.trainers.identification import POTENTIAL_UNITS, estimate_scales, potential_unit
+from llearn_torchrl.trainers.identification import INERTIA_FITS, POTENTIAL_UNITS, estimate_scales, potential_unit
 
 
 class Timer:
@@ -104,6 +104,9 @@ class LLearningTrainer:
         potential_unit: with ``calibrate``, ``model.potential_scale`` from the same data
             (:func:`~llearn_torchrl.trainers.identification.potential_unit`): ``"energy"`` (the paper's one unit) or
             ``"force"``.
+        inertia_fit: with ``calibrate``, how the constant inertia behind ``energy_scale`` is fitted
+            (:func:`~llearn_torchrl.trainers.estimate_scales`): ``"forward"`` (force on acceleration) or
+            ``"inverse"`` (acceleration on force, unbiased under open-loop excitation).
         transition_sink: called with every batch of plant transitions, time along the last dimension: the
             identification's, each collection's and each validation reference's (e.g.
             :class:`~llearn_torchrl.data.DatasetRecorder`'s ``add``, to log the run in the dataset format).
@@ -176,6 +179,7 @@ class LLearningTrainer:
         identification: Callable[[], TensorDictBase] | None = None,
         calibrate: bool = False,
         potential_unit: str = "energy",
+        inertia_fit: str = "forward",
         transition_sink: Callable[[TensorDictBase], None] | None = None,
         noise_rule: Callable[[torch.nn.Module], float] | None = None,
         fit_tolerance: float | None = None,
@@ -193,6 +197,9 @@ class LLearningTrainer:
             raise ValueError("calibrate=True needs the identification data: pass identification=...")
         if potential_unit not in POTENTIAL_UNITS:
             raise ValueError(f"potential_unit: expected one of {POTENTIAL_UNITS}, got {potential_unit!r}.")
+        if inertia_fit not in INERTIA_FITS:
+            raise ValueError(f"inertia_fit: expected one of {INERTIA_FITS}, got {inertia_fit!r}.")
+        self.inertia_fit = inertia_fit
         if fit_tolerance is not None and not fit_tolerance > 0:
             raise ValueError(f"fit_tolerance: expected a positive relative force error or None, got {fit_tolerance}.")
         if max_update_chunks < 1:
@@ -426,7 +433,7 @@ class LLearningTrainer:
                 )
             q, qdot, qddot, u = self.loss_module.samples(kept)
             angular = getattr(self.controller.model, "angular", None)
-            self.scales = estimate_scales(q, qdot, qddot, u, angular)
+            self.scales = estimate_scales(q, qdot, qddot, u, angular, self.inertia_fit)
             self.controller.model.energy_scale = self.scales["inertia_scale"]
             self.scales["potential_scale"] = potential_unit(self.scales, self.potential_unit)
             self.controller.model.potential_scale = self.scales["potential_scale"]

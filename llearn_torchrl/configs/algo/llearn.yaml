@@ -53,6 +53,9 @@ noise_shape: inertia     # force: N(0, I_0^2) on the force (Algorithm 1) | inert
                          # chosen on validation, unused seeds (docs/results.md, potential-unit-inertia-selection: 0.814)
 potential_unit: force    # the DeLaN's potential unit, set by the identification: energy (eq. 9's one unit for both
                          # energies) | force (the identified typical force: DeLaN's potential_scale)
+inertia_fit: forward     # the identification's constant-inertia fit behind the energy unit: forward (force on
+                         # acceleration) | inverse (acceleration on force: the excitation's forces are independent of
+                         # the state, so no attenuation; trainers.estimate_scales)
 identification_fraction: 0.04  # share of the budget spent on open-loop excitation before iteration 1, which sets
                                # the energy and force scales (env.inertia_scale / force_scale null)
 ablations: [oracle, modelfree, untrained, mlp]  # scored on the test references with L-Learning's final gains
