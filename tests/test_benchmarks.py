@@ -355,6 +355,15 @@ def test_excitation_report_matches_the_training_run_and_sees_no_back_off_on_the_
     assert row["final_sigma_share"] == [0.15, 0.15]
 
 
+def test_inertia_fit_report_fits_a_default_arm_runs_excitation_both_ways(monkeypatch):
+    """benchmarks/inertia_fit.py on the arm's identification (seed 3): the inverse fit's scale nearer the truth's
+    than the forward fit's (measured 2026-12-18: 0.87 and 0.62), both positive definite here."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    row = importlib.import_module("inertia_fit").probe("arm2dof", 3)
+    assert row["kept"] > 350 and row["forward"]["pd"] and row["inverse"]["pd"]
+    assert row["forward"]["scale_ratio"] < row["inverse"]["scale_ratio"] < 1.1, row
+
+
 def test_validation_coverage_rescores_the_kept_controller_as_the_run_validated_it(tmp_path, monkeypatch, capsys):
     from _cli import ONE_VALIDATION, run_in_process
     from omegaconf import OmegaConf

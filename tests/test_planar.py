@@ -208,3 +208,23 @@ def test_true_model_controller_tracks_the_default_reference():
     error = (rollout["next", "q"] - rollout["next", "q_ref"]).abs()
     assert metrics["rmse"] < 3e-3 and error[-24:].max() < 2e-3, metrics
     assert rollout["action"].abs().max() < 0.6 * limit  # the default limit leaves headroom on the default reference
+
+
+def test_the_inverse_inertia_fit_recovers_the_chains_inertia_where_the_forward_fit_shrinks_it():
+    """Open-loop excitation of the 3-link arm as the identification does it (15 % of the limits, bursts of 12
+    steps, seed 3), 1,600 steps: the constant inertia fitted as acceleration on force lies within 20 % of the true
+    mean D's diagonal, the forward fit (force on acceleration) well below it (measured 2026-12-18, as ratios to the
+    truth: inverse 0.93, 0.95, 0.91; forward 0.17, 0.22, 0.52; at a default run's 400 steps the inverse fit's seeds
+    3-5 spread over 0.79-1.53). The true model is the yardstick only."""
+    from llearn_torchrl.envs.registry import make_task
+    from llearn_torchrl.trainers.identification import estimate_scales, excitation_samples
+
+    task = make_task("planar", {"n_links": 3})
+    env = task.env("random_mix", batch_size=8)
+    sigma = (0.15 * env.action_high).tolist()  # algo.noise_fraction of the limits
+    samples = excitation_samples(task, "random_mix", 1600, sigma, systems=8, seed=3, env_kwargs={"max_tracking_error": 1.0})
+    truth = task.true_model().mass_matrix(samples[0]).mean(0).diagonal()
+    fits = {fit: torch.tensor(estimate_scales(*samples, inertia_fit=fit)["diagonal_inertia"]) / truth
+            for fit in ("forward", "inverse")}
+    assert ((fits["inverse"] > 0.8) & (fits["inverse"] < 1.2)).all(), fits
+    assert (fits["forward"] < 0.6).all(), fits

@@ -169,13 +169,14 @@ def test_the_collection_noise_is_capped_where_the_excitation_backed_off():
     assert tight.state_dict()["excitation_sigma"] == tight.excitation_sigma
 
 
-def test_the_identification_sets_the_potential_unit_from_the_typical_force_and_a_resume_restores_it():
-    def trainer_for(unit):
+def test_the_identification_sets_the_potential_unit_and_the_energy_unit_and_a_resume_restores_them():
+    def trainer_for(unit, **kwargs):
         torch.manual_seed(0)
         make = partial(PlanarArmEnv, 2, "sine", lengths=[0.5, 0.5], torque_limit=30.0, batch_size=8,
                        max_tracking_error=1.0)
         return _trainer(make(), DeLaN(2, hidden_sizes=(8,)), updates_per_iteration=2, sigma=[4.5, 4.5],
-                        calibrate=True, potential_unit=unit, identification=partial(_excite, make(), [4.5, 4.5]))
+                        calibrate=True, potential_unit=unit, identification=partial(_excite, make(), [4.5, 4.5]),
+                        **kwargs)
 
     force, energy = trainer_for("force"), trainer_for("energy")
     force._identify(), energy._identify()
@@ -187,6 +188,14 @@ def test_the_identification_sets_the_potential_unit_from_the_typical_force_and_a
     assert resumed.controller.model.potential_scale == pytest.approx(typical)
     with pytest.raises(ValueError, match="potential_unit: expected one of"):
         trainer_for("gravity")
+    # the inertia behind the energy unit, fitted either way round from the same excitation
+    inverse = trainer_for("force", inertia_fit="inverse")
+    inverse._identify()
+    assert inverse.scales["inertia_fit"] == "inverse" and force.scales["inertia_fit"] == "forward"
+    assert inverse.controller.model.energy_scale == pytest.approx(inverse.scales["inertia_scale"])
+    assert inverse.scales["inertia_scale"] != pytest.approx(force.scales["inertia_scale"])
+    with pytest.raises(ValueError, match="inertia_fit: expected one of"):
+        trainer_for("force", inertia_fit="sideways")
 
 
 def test_diverging_episodes_are_dropped_counted_and_training_goes_on():

@@ -130,6 +130,16 @@ def estimate_scales(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor, u:
         >>> scales = estimate_scales(q, qdot, qddot, u)
         >>> [round(m, 3) for m in scales["diagonal_inertia"]]
         [2.0, 0.5]
+
+        A chain's gravity, ``sin(q1 + q2)``, is not among the features: the forward fit's inertia shrinks, the
+        inverse fit's does not (the forces are drawn independently of the state, as the excitation's are).
+
+        >>> q, qdot, u = (torch.randn(2000, 2, generator=gen) for _ in range(3))
+        >>> D = torch.tensor([[2.0, 0.3], [0.3, 0.5]])
+        >>> qddot = torch.linalg.solve(D, (u - 3.0 * torch.sin(q.sum(-1, keepdim=True))).T).T
+        >>> [[round(m, 1) for m in estimate_scales(q, qdot, qddot, u, inertia_fit=fit)["diagonal_inertia"]]
+        ...  for fit in ("forward", "inverse")]
+        [[1.1, 0.2], [2.1, 0.5]]
     """
     if inertia_fit not in INERTIA_FITS:
         raise ValueError(f"inertia_fit: expected one of {INERTIA_FITS}, got {inertia_fit!r}.")

@@ -1,0 +1,86 @@
+"""The identification's constant-inertia fit, forward against inverse, on every shipped plant's own excitation.
+
+For each plant and seed, the excitation exactly as a default run's identification phase makes it (as
+``benchmarks/excitation.py``: the training references, ``env.num_envs`` systems, ``algo.noise_fraction`` of the limits,
+env seed ``seed + 2``, forces seed ``seed + 3``), then ``estimate_scales`` both ways: ``forward`` (force on
+acceleration, the default) and ``inverse`` (acceleration on force). Each inertia scale (the geometric mean of the
+fitted matrix's positive eigenvalues, the DeLaN's energy unit) and diagonal is divided by the true mean D's over the
+visited states: a yardstick no method reads. ``pd``: whether the inverse fit's matrix came out positive definite.
+
+``--write`` puts the table into section ``inertia-fit`` of docs/results.md.
+
+    python benchmarks/inertia_fit.py [--seeds 3 4 5] [--write]
+"""
+from __future__ import annotations
+
+import argparse
+
+import torch
+from _report import command, machine, stamp, write_section
+from excitation import PLANTS, _config
+from hydra.utils import instantiate
+
+from llearn_torchrl.train import _identification_steps
+from llearn_torchrl.trainers.identification import INERTIA_FITS, estimate_scales, excitation_samples
+
+
+def _scale(M: torch.Tensor) -> float:
+    eig = torch.linalg.eigvalsh(0.5 * (M + M.T))
+    return float(eig[eig > 0].log().mean().exp())
+
+
+@torch.no_grad()
+def probe(label: str, seed: int) -> dict:
+    cfg = _config(label.split()[0], PLANTS[label])
+    task = instantiate(cfg.env.task)
+    systems = int(cfg.env.num_envs)
+    env = task.env(cfg.env.train_trajectory, batch_size=systems)
+    sigma = (float(cfg.algo.noise_fraction) * env.action_high.double()).tolist()
+    env.close()
+    samples = excitation_samples(task, cfg.env.train_trajectory, _identification_steps(cfg, systems), sigma,
+                                 systems=systems, seed=seed,
+                                 env_kwargs={"max_tracking_error": float(cfg.env.collection_max_tracking_error)})
+    truth = task.true_model().mass_matrix(samples[0]).double().mean(0)
+    row = {"plant": label, "seed": seed, "kept": len(samples[0])}
+    for fit in INERTIA_FITS:
+        scales = estimate_scales(*samples, task.angular, inertia_fit=fit)
+        M = torch.tensor(scales["inertia_matrix"], dtype=torch.float64)
+        row[fit] = {"scale_ratio": scales["inertia_scale"] / _scale(truth),
+                    "diagonal_ratio": (M.diagonal() / truth.diagonal()).tolist(),
+                    "pd": bool((torch.linalg.eigvalsh(0.5 * (M + M.T)) > 0).all())}
+    return row
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[3, 4, 5])
+    parser.add_argument("--write", action="store_true")
+    args = parser.parse_args()
+    rows = [probe(label, seed) for label in PLANTS for seed in args.seeds]
+    fmt = lambda xs: ", ".join(f"{x:.2g}" for x in xs)  # noqa: E731
+    lines = [
+        "## The identification's inertia fit, forward against inverse (issue 8)", "",
+        f"Command: `{command()}` — {stamp()} — {machine()}. Each default run's identification excitation (the "
+        "script's docstring), fitted both ways by `estimate_scales`; every figure is the fit's over the true mean D's "
+        "over the visited states (1 = exact), a yardstick no method reads. Scale: the geometric mean of the positive "
+        "eigenvalues (the DeLaN's energy unit).", "",
+        "| plant | seed | kept | scale, forward | scale, inverse | diagonal, forward | diagonal, inverse | inverse PD |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        f, i = r["forward"], r["inverse"]
+        lines.append(f"| {r['plant']} | {r['seed']} | {r['kept']} | {f['scale_ratio']:.2f} | {i['scale_ratio']:.2f} | "
+                     f"{fmt(f['diagonal_ratio'])} | {fmt(i['diagonal_ratio'])} | {'yes' if i['pd'] else 'no'} |")
+    spread = {fit: [r[fit]["scale_ratio"] for r in rows] for fit in INERTIA_FITS}
+    lines += ["", "Generated from the figures above: scale over the truth's, forward "
+                  f"{min(spread['forward']):.2f}-{max(spread['forward']):.2f}, inverse "
+                  f"{min(spread['inverse']):.2f}-{max(spread['inverse']):.2f}; the inverse fit not positive definite "
+                  f"on {sum(not r['inverse']['pd'] for r in rows)} of {len(rows)} (plant, seed) pairs."]
+    text = "\n".join(lines)
+    print(text)
+    if args.write:
+        write_section("inertia-fit", text, {"machine": machine(), "date": stamp(), "command": command(), "rows": rows})
+
+
+if __name__ == "__main__":
+    main()
