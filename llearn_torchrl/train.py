@@ -187,6 +187,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         controller = trainer.controller
         model_kwargs["energy_scale"] = controller.model.energy_scale
         model_kwargs["potential_scale"] = controller.model.potential_scale
+        model_kwargs["inertia_prior"] = controller.model.inertia_prior
         ablations = _ablations(cfg, task, controller, trainer, untrained, test_env)
     elif cfg.algo.get("build") is not None:
         controller, summary = _built(cfg, task, roles, test_env, logger, manual, gain_settings, out_dir)
@@ -410,7 +411,7 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
         select_by=algo.select_by, store_validation=not paper and bool(algo.get("store_validation", False)),
         gain_rule=rule, identification=excitation,
         calibrate=bool(identification) and auto_inertia, potential_unit=str(algo.get("potential_unit", "energy")),
-        inertia_fit=str(algo.get("inertia_fit", "forward")),
+        inertia_fit=str(algo.get("inertia_fit", "forward")), inertia_prior=bool(algo.get("inertia_prior", False)),
         transition_sink=None if recorder is None else lambda data: recorder.add(data.cpu()), noise_rule=noise_rule,
         fit_tolerance=None if paper else algo.get("fit_tolerance"),
         max_update_chunks=chunks, refit=refit,

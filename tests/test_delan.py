@@ -165,3 +165,35 @@ def test_delan_recovers_arm_dynamics():
     assert rel(D, Dt, (-1, -2)) < 0.05
     assert (C - Ct).norm(dim=(-1, -2)).median() < 0.05 * Ct.norm(dim=(-1, -2)).median() + 0.02
     assert rel(G, Gt, -1) < 0.05
+
+
+def test_inertia_prior_starts_the_mass_matrix_at_a_given_constant_and_leaves_the_derivatives_alone():
+    """``inertia_prior=M``: with the factor network's outputs at zero, D-hat is M at every q (so C-hat is 0), and
+    its Jacobians are those of the same network without the offset; it takes no matrix that is not positive
+    definite, and ``None`` removes it."""
+    from llearn_torchrl.models import DeLaN
+
+    M = torch.tensor([[16.0, 8.0, 3.0], [8.0, 8.5, 2.0], [3.0, 2.0, 1.2]])
+    model = DeLaN(3, hidden_sizes=(8,), activation="tanh", diagonal_shift=1.0, diagonal_min=0.1, energy_scale=0.3)
+    q, qdot = torch.randn(4, 3), torch.randn(4, 3)
+    D_before, C_before, _ = model.terms(q, qdot)
+    model.inertia_prior = M
+    torch.testing.assert_close(torch.tensor(model.inertia_prior), M)
+    D, C, _ = model.terms(q, qdot)
+    assert not torch.allclose(D, D_before)
+    with torch.no_grad():
+        model.mass_net[-1].weight.zero_()
+        model.mass_net[-1].bias.zero_()
+    D0, C0, _ = model.terms(q, qdot)
+    torch.testing.assert_close(D0, M.expand(4, 3, 3), atol=1e-4, rtol=1e-5)
+    assert C0.abs().max() < 1e-6
+    rebuilt = DeLaN(3, hidden_sizes=(8,), activation="tanh", diagonal_shift=1.0, diagonal_min=0.1, energy_scale=0.3,
+                    inertia_prior=model.inertia_prior)  # what a checkpoint's model kwargs rebuild
+    rebuilt.load_state_dict(model.state_dict())
+    torch.testing.assert_close(rebuilt.mass_matrix(q), D0)
+    with pytest.raises(ValueError, match="inertia_prior must be positive definite"):
+        model.inertia_prior = torch.diag(torch.tensor([1.0, 1.0, -0.5]))
+    with pytest.raises(ValueError, match=r"inertia_prior must be a finite symmetric \[3, 3\] matrix"):
+        model.inertia_prior = torch.eye(2)
+    model.inertia_prior = None
+    assert model.inertia_prior is None and not torch.allclose(model.mass_matrix(q), D0)

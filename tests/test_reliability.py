@@ -196,6 +196,17 @@ def test_the_identification_sets_the_potential_unit_and_the_energy_unit_and_a_re
     assert inverse.scales["inertia_scale"] != pytest.approx(force.scales["inertia_scale"])
     with pytest.raises(ValueError, match="inertia_fit: expected one of"):
         trainer_for("force", inertia_fit="sideways")
+    # and the mass matrix started from it (inertia_prior), restored by a resume
+    prior = trainer_for("force", inertia_fit="inverse", inertia_prior=True)
+    prior._identify()
+    assert prior.scales["inertia_prior_set"] is True
+    torch.testing.assert_close(torch.tensor(prior.controller.model.inertia_prior),
+                               torch.tensor(prior.scales["inertia_matrix"]))
+    assert inverse.controller.model.inertia_prior is None and "inertia_prior_set" not in inverse.scales
+    resumed = trainer_for("force", inertia_fit="inverse", inertia_prior=True)
+    resumed.load_state_dict(prior.state_dict())
+    q = torch.randn(5, 2)
+    torch.testing.assert_close(resumed.controller.model.mass_matrix(q), prior.controller.model.mass_matrix(q))
 
 
 def test_diverging_episodes_are_dropped_counted_and_training_goes_on():

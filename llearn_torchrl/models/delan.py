@@ -68,6 +68,12 @@ class DeLaN(LagrangianSystem):
             outputs of ~150, which Adam reaches slowly; in the typical force's unit (~10 N m) it is ~3. Offline,
             on inertia-shaped data, that took the held-out torque error from 11 % to 0.6 % on 3 links and from 47 %
             to 1.2 % on 5 (section ``chain-fit`` of docs/results.md).
+        inertia_prior: beyond the paper, a constant mass matrix ``[n, n]`` (positive definite, in the plant's units)
+            that :math:`\hat D` starts from: a constant offset on the raw factor outputs, chosen so that outputs of
+            zero give :math:`\hat R \hat R^\top + \epsilon I = M / s`. The networks then learn how :math:`\hat D(q)`
+            departs from it. ``None``: no offset, :math:`\hat D` starts at ``softplus(shift)**2 + epsilon`` times the
+            unit, whatever the plant's inertia looks like. L-Learning's identification can set it from its fitted
+            constant inertia (``algo.inertia_prior``).
 
     Examples:
         >>> import torch
@@ -92,6 +98,7 @@ class DeLaN(LagrangianSystem):
         energy_scale: float = 1.0,
         learn_energy_scale: bool = False,
         potential_scale: float | None = None,
+        inertia_prior: Sequence[Sequence[float]] | torch.Tensor | None = None,
     ) -> None:
         super().__init__()
         if n_dof < 1:
@@ -138,6 +145,11 @@ class DeLaN(LagrangianSystem):
         scatter = torch.zeros(n_tril, n_dof * n_dof)
         scatter[torch.arange(n_tril), (rows * n_dof + cols)[order]] = 1.0
         self.register_buffer("_scatter", scatter)
+        # the offset on the raw factor outputs (packed as they are) and the matrix it came from; buffers, not
+        # persistent, for the same reason as _energy_scale: checkpoints keep the matrix in the model's kwargs
+        self.register_buffer("_raw_prior", torch.zeros(n_tril), persistent=False)
+        self.register_buffer("_prior", torch.zeros(n_dof, n_dof, dtype=torch.float64), persistent=False)
+        self.inertia_prior = inertia_prior
 
     def _mlp(self, n_in: int, n_out: int) -> nn.ModuleList:
         sizes = (n_in, *self.hidden_sizes, n_out)
@@ -204,6 +216,7 @@ class DeLaN(LagrangianSystem):
         directions and the diagonal's softplus slope (``None, None`` without); ``slopes`` as in :meth:`_run`."""
         n = self.n_dof
         raw, jraw = self._run(self.mass_net, x, jx, slopes=slopes)
+        raw = raw + self._raw_prior.to(raw.dtype)  # a constant: the derivatives jraw are unchanged
         diag = raw[..., :n] + self.diagonal_shift
         packed = torch.cat([F.softplus(diag) + self.diagonal_min, raw[..., n:]], -1)
         R = (packed @ self._scatter).unflatten(-1, (n, n))
@@ -238,6 +251,35 @@ class DeLaN(LagrangianSystem):
             raise ValueError(f"DeLaN: potential_scale must be > 0 or None, got {value}.")
         self._potential_scale.fill_(0.0 if value is None else float(value))
         self._refresh_ratio()
+
+    @property
+    def inertia_prior(self) -> list[list[float]] | None:
+        r"""The constant mass matrix :math:`\hat D` starts from (``None``: none); see the class docstring."""
+        return self._prior.tolist() if bool(self._prior.any()) else None
+
+    @inertia_prior.setter
+    def inertia_prior(self, M) -> None:
+        if M is None:
+            self._prior.zero_()
+            self._raw_prior.zero_()
+            return
+        M = torch.as_tensor(M, dtype=torch.float64)
+        n = self.n_dof
+        if M.shape != (n, n) or not torch.isfinite(M).all() or not torch.allclose(M, M.T):
+            raise ValueError(f"DeLaN: inertia_prior must be a finite symmetric [{n}, {n}] matrix, got shape "
+                             f"{tuple(M.shape)}.")
+        eye = torch.eye(n, dtype=torch.float64)
+        target = M / float(self.scale()) - self.epsilon * eye  # R R^T at zero network outputs
+        L, info = torch.linalg.cholesky_ex(target)
+        if int(info) or bool((L.diagonal() <= self.diagonal_min).any()):
+            raise ValueError(f"DeLaN: inertia_prior must be positive definite with every Cholesky diagonal entry "
+                             f"above diagonal_min ({self.diagonal_min}) in the energy unit; got eigenvalues "
+                             f"{torch.linalg.eigvalsh(M).tolist()} at unit {float(self.scale()):.4g}.")
+        # softplus(raw + shift) + diagonal_min = L_ii: the inverse softplus, log(expm1(y)), of L_ii - diagonal_min
+        diag = torch.log(torch.expm1(L.diagonal() - self.diagonal_min)) - self.diagonal_shift
+        packed = L.reshape(-1) @ self._scatter.double().T  # the packed outputs at L's lower triangle
+        self._raw_prior.copy_(torch.cat([diag, packed[n:]]))
+        self._prior.copy_(M)
 
     def _refresh_ratio(self) -> None:
         """``_ratio`` = :math:`s_P / s_0`, the potential network's output in the energy unit (1 without a unit of its

@@ -107,6 +107,8 @@ class LLearningTrainer:
         inertia_fit: with ``calibrate``, how the constant inertia behind ``energy_scale`` is fitted
             (:func:`~llearn_torchrl.trainers.estimate_scales`): ``"forward"`` (force on acceleration) or
             ``"inverse"`` (acceleration on force, unbiased under open-loop excitation).
+        inertia_prior: with ``calibrate``, also start the DeLaN's mass matrix from that fitted constant inertia
+            (``DeLaN.inertia_prior``), where it is positive definite (``scales["inertia_prior_set"]`` says whether).
         transition_sink: called with every batch of plant transitions, time along the last dimension: the
             identification's, each collection's and each validation reference's (e.g.
             :class:`~llearn_torchrl.data.DatasetRecorder`'s ``add``, to log the run in the dataset format).
@@ -180,6 +182,7 @@ class LLearningTrainer:
         calibrate: bool = False,
         potential_unit: str = "energy",
         inertia_fit: str = "forward",
+        inertia_prior: bool = False,
         transition_sink: Callable[[TensorDictBase], None] | None = None,
         noise_rule: Callable[[torch.nn.Module], float] | None = None,
         fit_tolerance: float | None = None,
@@ -199,7 +202,7 @@ class LLearningTrainer:
             raise ValueError(f"potential_unit: expected one of {POTENTIAL_UNITS}, got {potential_unit!r}.")
         if inertia_fit not in INERTIA_FITS:
             raise ValueError(f"inertia_fit: expected one of {INERTIA_FITS}, got {inertia_fit!r}.")
-        self.inertia_fit = inertia_fit
+        self.inertia_fit, self.inertia_prior = inertia_fit, bool(inertia_prior)
         if fit_tolerance is not None and not fit_tolerance > 0:
             raise ValueError(f"fit_tolerance: expected a positive relative force error or None, got {fit_tolerance}.")
         if max_update_chunks < 1:
@@ -250,6 +253,7 @@ class LLearningTrainer:
             "model": self.controller.model.state_dict(), "gains": self.controller.gains(),
             "energy_scale": getattr(self.controller.model, "energy_scale", None),
             "potential_scale": getattr(self.controller.model, "potential_scale", None),
+            "inertia_prior": getattr(self.controller.model, "inertia_prior", None),
             "loss": self.loss_module.state_dict(), "optimizer": self.optimizer.state_dict(),
             "noise": None if self.noise is None else self.noise.state_dict(),
             "lr_scheduler": None if self.lr_scheduler is None else self.lr_scheduler.state_dict(),
@@ -269,6 +273,8 @@ class LLearningTrainer:
             model.energy_scale = state["energy_scale"]
         if state.get("potential_scale") is not None:
             model.potential_scale = state["potential_scale"]
+        if state.get("inertia_prior") is not None:  # before the weights: a learned energy factor is at 0 then, as
+            model.inertia_prior = state["inertia_prior"]  # it was when the identification set the prior
         model.load_state_dict(state["model"])
         if state.get("initial_weights") is not None:  # a resumed refit=reset run restarts from the run's own start
             self._initial = state["initial_weights"]
@@ -435,6 +441,8 @@ class LLearningTrainer:
             angular = getattr(self.controller.model, "angular", None)
             self.scales = estimate_scales(q, qdot, qddot, u, angular, self.inertia_fit)
             self.controller.model.energy_scale = self.scales["inertia_scale"]
+            if self.inertia_prior:
+                self.scales["inertia_prior_set"] = self._set_prior(self.scales["inertia_matrix"])
             self.scales["potential_scale"] = potential_unit(self.scales, self.potential_unit)
             self.controller.model.potential_scale = self.scales["potential_scale"]
             self.loss_module.force_scale.copy_(torch.as_tensor(self.scales["force_scale"]))
@@ -443,6 +451,15 @@ class LLearningTrainer:
             self._update()
             if self.collector is not None:
                 self.collector.update_policy_weights_()
+
+    def _set_prior(self, M) -> bool:
+        """``model.inertia_prior = M`` where the model takes it (a fit that is not positive definite leaves the
+        model as it was); whether it did."""
+        try:
+            self.controller.model.inertia_prior = M
+        except ValueError:
+            return False
+        return True
 
     def _noise_from_excitation(self, data: TensorDictBase) -> None:
         """Where the excitation backed off (:func:`~llearn_torchrl.trainers.identification.excite`), the limits
