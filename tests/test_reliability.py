@@ -207,6 +207,15 @@ def test_the_identification_sets_the_potential_unit_and_the_energy_unit_and_a_re
     resumed.load_state_dict(prior.state_dict())
     q = torch.randn(5, 2)
     torch.testing.assert_close(resumed.controller.model.mass_matrix(q), prior.controller.model.mass_matrix(q))
+    # the unit from one fit, the prior from the other
+    mixed = trainer_for("force", inertia_prior="inverse")
+    mixed._identify()
+    assert mixed.scales["inertia_fit"] == "forward" and mixed.scales["prior_fit"] == "inverse"
+    assert mixed.controller.model.energy_scale == pytest.approx(force.scales["inertia_scale"])
+    torch.testing.assert_close(torch.tensor(mixed.controller.model.inertia_prior),
+                               torch.tensor(inverse.scales["inertia_matrix"]))
+    with pytest.raises(ValueError, match="inertia_prior: expected none, true or one of"):
+        trainer_for("force", inertia_prior="exact")
 
 
 def test_diverging_episodes_are_dropped_counted_and_training_goes_on():

@@ -107,8 +107,10 @@ class LLearningTrainer:
         inertia_fit: with ``calibrate``, how the constant inertia behind ``energy_scale`` is fitted
             (:func:`~llearn_torchrl.trainers.estimate_scales`): ``"forward"`` (force on acceleration) or
             ``"inverse"`` (acceleration on force, unbiased under open-loop excitation).
-        inertia_prior: with ``calibrate``, also start the DeLaN's mass matrix from that fitted constant inertia
-            (``DeLaN.inertia_prior``), where it is positive definite (``scales["inertia_prior_set"]`` says whether).
+        inertia_prior: with ``calibrate``, also start the DeLaN's mass matrix from a fitted constant inertia
+            (``DeLaN.inertia_prior``), where it is positive definite (``scales["inertia_prior_set"]`` says whether):
+            ``True`` the fit of ``inertia_fit``, ``"forward"`` / ``"inverse"`` that fit whatever the unit's is
+            (``scales["prior_matrix"]``); ``None`` / ``False``: no prior.
         transition_sink: called with every batch of plant transitions, time along the last dimension: the
             identification's, each collection's and each validation reference's (e.g.
             :class:`~llearn_torchrl.data.DatasetRecorder`'s ``add``, to log the run in the dataset format).
@@ -182,7 +184,7 @@ class LLearningTrainer:
         calibrate: bool = False,
         potential_unit: str = "energy",
         inertia_fit: str = "forward",
-        inertia_prior: bool = False,
+        inertia_prior: bool | str | None = None,
         transition_sink: Callable[[TensorDictBase], None] | None = None,
         noise_rule: Callable[[torch.nn.Module], float] | None = None,
         fit_tolerance: float | None = None,
@@ -202,7 +204,11 @@ class LLearningTrainer:
             raise ValueError(f"potential_unit: expected one of {POTENTIAL_UNITS}, got {potential_unit!r}.")
         if inertia_fit not in INERTIA_FITS:
             raise ValueError(f"inertia_fit: expected one of {INERTIA_FITS}, got {inertia_fit!r}.")
-        self.inertia_fit, self.inertia_prior = inertia_fit, bool(inertia_prior)
+        if inertia_prior is True:
+            inertia_prior = inertia_fit
+        if inertia_prior not in (None, False, *INERTIA_FITS):
+            raise ValueError(f"inertia_prior: expected none, true or one of {INERTIA_FITS}, got {inertia_prior!r}.")
+        self.inertia_fit, self.inertia_prior = inertia_fit, inertia_prior or None
         if fit_tolerance is not None and not fit_tolerance > 0:
             raise ValueError(f"fit_tolerance: expected a positive relative force error or None, got {fit_tolerance}.")
         if max_update_chunks < 1:
@@ -441,8 +447,11 @@ class LLearningTrainer:
             angular = getattr(self.controller.model, "angular", None)
             self.scales = estimate_scales(q, qdot, qddot, u, angular, self.inertia_fit)
             self.controller.model.energy_scale = self.scales["inertia_scale"]
-            if self.inertia_prior:
-                self.scales["inertia_prior_set"] = self._set_prior(self.scales["inertia_matrix"])
+            if self.inertia_prior is not None:
+                prior = (self.scales if self.inertia_prior == self.inertia_fit
+                         else estimate_scales(q, qdot, qddot, u, angular, self.inertia_prior))["inertia_matrix"]
+                self.scales["prior_matrix"], self.scales["prior_fit"] = prior, self.inertia_prior
+                self.scales["inertia_prior_set"] = self._set_prior(prior)
             self.scales["potential_scale"] = potential_unit(self.scales, self.potential_unit)
             self.controller.model.potential_scale = self.scales["potential_scale"]
             self.loss_module.force_scale.copy_(torch.as_tensor(self.scales["force_scale"]))

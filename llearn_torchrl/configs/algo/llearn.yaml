@@ -56,8 +56,9 @@ potential_unit: force    # the DeLaN's potential unit, set by the identification
 inertia_fit: forward     # the identification's constant-inertia fit behind the energy unit: forward (force on
                          # acceleration) | inverse (acceleration on force: the excitation's forces are independent of
                          # the state, so no attenuation; trainers.estimate_scales)
-inertia_prior: false     # start the DeLaN's mass matrix from that fitted constant inertia (DeLaN.inertia_prior),
-                         # where it is positive definite (scales.inertia_prior_set)
+inertia_prior: null      # start the DeLaN's mass matrix from a fitted constant inertia (DeLaN.inertia_prior), where
+                         # it is positive definite (scales.inertia_prior_set): true (inertia_fit's fit) | forward |
+                         # inverse (that fit, whatever the unit's) | null (none)
 identification_fraction: 0.04  # share of the budget spent on open-loop excitation before iteration 1, which sets
                                # the energy and force scales (env.inertia_scale / force_scale null)
 ablations: [oracle, modelfree, untrained, mlp]  # scored on the test references with L-Learning's final gains
