@@ -263,12 +263,12 @@ class DeLaN(LagrangianSystem):
             self._prior.zero_()
             self._raw_prior.zero_()
             return
-        M = torch.as_tensor(M, dtype=torch.float64)
+        M = torch.as_tensor(M, dtype=torch.float64, device=self._prior.device)  # a model moved to a GPU keeps working
         n = self.n_dof
         if M.shape != (n, n) or not torch.isfinite(M).all() or not torch.allclose(M, M.T):
             raise ValueError(f"DeLaN: inertia_prior must be a finite symmetric [{n}, {n}] matrix, got shape "
                              f"{tuple(M.shape)}.")
-        eye = torch.eye(n, dtype=torch.float64)
+        eye = torch.eye(n, dtype=torch.float64, device=M.device)
         target = M / float(self.scale()) - self.epsilon * eye  # R R^T at zero network outputs
         L, info = torch.linalg.cholesky_ex(target)
         if int(info) or bool((L.diagonal() <= self.diagonal_min).any()):
