@@ -216,7 +216,9 @@ class DeLaN(LagrangianSystem):
         directions and the diagonal's softplus slope (``None, None`` without); ``slopes`` as in :meth:`_run`."""
         n = self.n_dof
         raw, jraw = self._run(self.mass_net, x, jx, slopes=slopes)
-        raw = raw + self._raw_prior.to(raw.dtype)  # a constant: the derivatives jraw are unchanged
+        # a constant, so jraw is unchanged; added even when it is zero (no prior): a Python flag to skip it would not
+        # reach a collector's workers, which receive only the model's tensors
+        raw = raw + self._raw_prior.to(raw.dtype)
         diag = raw[..., :n] + self.diagonal_shift
         packed = torch.cat([F.softplus(diag) + self.diagonal_min, raw[..., n:]], -1)
         R = (packed @ self._scatter).unflatten(-1, (n, n))

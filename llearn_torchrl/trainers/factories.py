@@ -119,7 +119,7 @@ def replay_buffer_state(buffer: TensorDictReplayBuffer) -> dict:
     state = buffer.state_dict()
     storage, filled = state["_storage"], len(buffer)
     if storage.get("initialized") and filled < buffer.storage.max_size:
-        rows = buffer.storage._storage[:filled].clone()  # a TensorDict: it keeps its batch size, unlike a state dict
+        rows = buffer.storage[:filled].clone()  # a TensorDict: it keeps its batch size, unlike a state dict
         state["_storage"] = {**storage, "_storage": rows, "filled_rows": filled}
     return state
 

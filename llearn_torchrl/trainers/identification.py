@@ -150,13 +150,12 @@ def estimate_scales(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor, u:
         M = torch.linalg.lstsq(features, u).solution[:n].T  # u = M qddot + ...
         M = 0.5 * (M + M.T)
         eig = torch.linalg.eigvalsh(M)
-        positive = eig[eig > 0]
     else:
         A = torch.linalg.lstsq(torch.cat([u, features[:, n:]], -1), qddot).solution[:n].T  # qddot = A u + ...
         inv_eig, vec = torch.linalg.eigh(0.5 * (A + A.T))
         eig = torch.where(inv_eig > 0, 1.0 / inv_eig, inv_eig)  # a direction with no positive response: left < 0
         M = vec @ torch.diag(eig) @ vec.T
-        positive = eig[eig > 0]
+    positive = eig[eig > 0]
     rms = lambda x: x.pow(2).mean(0).sqrt()  # noqa: E731
     if positive.numel() and torch.isfinite(positive).all():
         inertia = float(positive.log().mean().exp())
