@@ -81,6 +81,7 @@ PLANS = {
             # the levelled RL rows with their shipped settings, at L-Learning's budget (the tuned ones: TUNED)
             Method("sac", "levelled SAC", ("algo=sac", "algo.level=true"), (10000,), quick=False),
             Method("residual_sac", "residual SAC", ("algo=residual_sac",), (10000,), quick=False),
+            Method("td3", "levelled TD3", ("algo=td3", "algo.level=true"), (10000,), quick=False),
         ],
     },
     "crazyflie": {
@@ -124,10 +125,11 @@ PLANS = {
 # method's base overrides plus the study's best settings, at the sweep's trial budget. Tuned L-Learning keeps its
 # ablations: its swept gain rates change what the oracle achieves with its gains, so it carries its own same-gains
 # oracle (and model-free law) to be read against
-TUNED = {"llearn": ("algo=llearn",), "sac": ("algo=sac", "algo.level=true"), "residual_sac": ("algo=residual_sac",)}
+TUNED = {"llearn": ("algo=llearn",), "sac": ("algo=sac", "algo.level=true"), "residual_sac": ("algo=residual_sac",),
+         "td3": ("algo=td3", "algo.level=true")}
 # the budgets of a tuned row (default: the sweep's trial budget alone). The RL rows also run at the largest budget
 # this machine allows them (issue 9), the paper-protocol SAC / TD3 table's largest: settings chosen at 10,000 steps
-TUNED_BUDGETS = {"arm2dof": {"sac": (10000, 50000), "residual_sac": (10000, 50000)}}
+TUNED_BUDGETS = {"arm2dof": {"sac": (10000, 50000), "residual_sac": (10000, 50000), "td3": (10000, 50000)}}
 # issue 9: where a full sweep would not fit this machine, an env reuses another env's choices (the arm's, swept on its
 # validation references): env -> method -> (the swept env, the budgets). The Crazyflie's RL rows run at L-Learning's
 # budget there, 100,000 plant steps
@@ -398,19 +400,20 @@ def paper_rl(env: str) -> dict[tuple[str, str, int], list[float]]:
 
 
 def against_paper_rl(env: str, summary: dict, labels: dict[str, str], refs: list[str], paper: dict) -> list[str]:
-    """Each levelled SAC row against the paper-protocol SAC at the same budget, on the reference that run trained on
-    (which the levelled row never saw: it trains on its family and selects on validation)."""
+    """Each levelled SAC / TD3 row against the paper-protocol run of the same algorithm at the same budget, on the
+    reference that run trained on (which the levelled row never saw: it trains on its family and selects on
+    validation)."""
     lines = []
-    for key in ("sac", "sac-tuned"):
+    for key in ("sac", "sac-tuned", "td3", "td3-tuned"):
         rows = summary["methods"].get(key, {})
         for (algo, ref, budget), rmse in sorted(paper.items()):
-            if algo != "sac" or ref not in refs or budget not in rows:
+            if algo != key.split("-")[0] or ref not in refs or budget not in rows:
                 continue
             levelled, today = rows[budget]["median"][ref], median(rmse)
             lines.append(f"- At T = {budget} on the {ref}: {labels[key].strip('*')} {_fmt(levelled)} rad (median of "
                          f"{len(rows[budget]['seeds'])} seeds; it never trained on the {ref}) against today's "
-                         f"paper-protocol SAC {_fmt(today)} (median of {len(rmse)}; trained, selected and scored on the "
-                         f"{ref}, table-{env}): {_fmt(levelled / today)}x.")
+                         f"paper-protocol {algo.upper()} {_fmt(today)} (median of {len(rmse)}; trained, selected and "
+                         f"scored on the {ref}, table-{env}): {_fmt(levelled / today)}x.")
     return lines
 
 

@@ -17,6 +17,9 @@ RMSE(candidate) / validation RMSE(baseline) is below 1. No test figure enters th
 ``--max-env-ratio`` adds a second condition: no env's own geometric mean above it. ``--same-when FIELD``: where the
 candidate's eval.json has FIELD == 0 the candidate ran as the baseline would, by construction (e.g.
 ``fallback_refits`` of ``algo.refit=fallback``: no round fell back), so the baseline is not run and the ratio is 1.
+``--same-pairs FILE`` (JSON lines ``{"env": LABEL, "seed": S, "same": true|false}``, e.g. from
+``benchmarks/inertia_fit.py --pairs``): where ``same`` is true the candidate's run is the baseline's by construction,
+decided before any run, so neither is made and the ratio is 1.
 With ``--from DIR`` a missing run is made in DIR/{env}-{label}-s{seed}/, so an interrupted selection goes on.
 """
 from __future__ import annotations
@@ -64,13 +67,25 @@ def main() -> None:
     parser.add_argument("--section", default="setting-selection")
     parser.add_argument("--same-when", default=None, metavar="FIELD",
                         help="the candidate's eval.json FIELD == 0 means it ran as the baseline: ratio 1, no baseline run")
+    parser.add_argument("--same-pairs", type=Path, default=None, metavar="FILE",
+                        help="JSON lines {env, seed, same}: where same, the candidate is the baseline (no run, ratio 1)")
     parser.add_argument("--write", action="store_true")
     args = parser.parse_args()
     labels = args.labels or args.values
+    unchanged = set()
+    if args.same_pairs is not None:
+        pairs = [json.loads(line) for line in args.same_pairs.read_text().splitlines() if line.strip()]
+        unchanged = {(p["env"], int(p["seed"])) for p in pairs if p["same"]}
     rows, ratios, per_env = [], [], {}
     for spec in args.envs:
         env = parse_env(spec)[0]
         for seed in args.seeds:
+            if (env, seed) in unchanged:
+                ratios.append(1.0)
+                per_env.setdefault(env, []).append(1.0)
+                rows.append(f"| {env} | {seed} | = candidate (not run) | = baseline (not run: {args.same_pairs.name}) "
+                            "| 1.000 |")
+                continue
             extras = ([], args.candidate_extra)
             runs = [(None if args.source is None else args.source / f"{env}-{label}-s{seed}", spec, seed,
                      [*args.fixed, f"{args.override}={v}", *extra]) for v, label, extra in zip(args.values, labels, extras)]
@@ -98,7 +113,9 @@ def main() -> None:
              + (f" and no env's own geometric mean is above {args.max_env_ratio}" if args.max_env_ratio else "")
              + ". No test figure enters the choice."
              + (f" Where the candidate's `{args.same_when}` is 0 it ran as the baseline would (by construction), so the "
-                "baseline was not run and the ratio is 1." if args.same_when else ""), "",
+                "baseline was not run and the ratio is 1." if args.same_when else "")
+             + (f" Where `{args.same_pairs.name}` says the candidate runs as the baseline (decided before any run) "
+                "neither was run and the ratio is 1." if args.same_pairs else ""), "",
              f"| env | seed | validation RMSE, {base} | validation RMSE, {cand} | {cand} / {base} |",
              "|---|---|---|---|---|", *rows, "",
              "Geometric mean of the ratios per env: " + ", ".join(f"{e} {m:.4f}" for e, m in env_means.items()) + ".",
@@ -112,6 +129,7 @@ def main() -> None:
                                                 "envs": args.envs, "ratios": ratios, "env_means": env_means,
                                                 "geometric_mean": mean, "max_env_ratio": args.max_env_ratio,
                                                 "same_when": args.same_when,
+                                                "same_pairs": sorted(unchanged),
                                                 "choice": choice})
 
 

@@ -3,6 +3,7 @@
     python benchmarks/sweep.py --env arm2dof --method llearn --storage-dir /path/to/studies
     python benchmarks/sweep.py --env arm2dof --method sac --storage-dir /path/to/studies
     python benchmarks/sweep.py --env arm2dof --method residual_sac --storage-dir /path/to/studies
+    python benchmarks/sweep.py --env arm2dof --method td3 --storage-dir /path/to/studies
     python benchmarks/sweep.py --env arm2dof --render-only
 
 Each method gets the same study (configs/sweep/base.yaml: ``--trials`` trials of 10,000 plant steps, TPE after 8
@@ -33,8 +34,9 @@ METHODS = {
     "llearn": (("algo=llearn",), "llearn"),
     "sac": (("algo=sac", "algo.level=true"), "rl"),
     "residual_sac": (("algo=residual_sac",), "rl"),
+    "td3": (("algo=td3", "algo.level=true"), "rl"),
 }
-LABELS = {"llearn": "L-Learning", "sac": "levelled SAC", "residual_sac": "residual SAC"}
+LABELS = {"llearn": "L-Learning", "sac": "levelled SAC", "residual_sac": "residual SAC", "td3": "levelled TD3"}
 
 
 def study_name(env: str, method: str) -> str:

@@ -478,6 +478,35 @@ def test_select_setting_takes_a_candidate_that_ran_as_the_baseline_without_runni
     assert "per env: planar5 0.2500, arm2dof 1.0000" in out and "the default `algo.refit` is **fallback**" in out
 
 
+def test_select_setting_skips_the_pairs_a_probe_marked_as_the_baseline_and_runs_the_others(
+        tmp_path, monkeypatch, capsys):
+    """``--same-pairs FILE``: a (env, seed) the file marks ``same`` is neither run nor read (ratio 1); the pair it
+    does not mark is compared from its two runs."""
+    for label, rmse in (("default", 0.5), ("auto", 0.1)):
+        run = tmp_path / f"planar5-{label}-s6"
+        run.mkdir()
+        (run / "eval.json").write_text(json.dumps({"validation": {"rmse": rmse}}))
+    pairs = tmp_path / "pairs.jsonl"
+    pairs.write_text(json.dumps({"env": "planar5", "seed": 6, "same": False}) + "\n"
+                     + json.dumps({"env": "planar5", "seed": 7, "same": True}) + "\n"
+                     + "".join(json.dumps({"env": "arm2dof", "seed": seed, "same": True}) + "\n" for seed in (6, 7)))
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+
+    def no_run(*args, **kwargs):
+        raise AssertionError(f"no run was needed: {args}")
+
+    monkeypatch.setattr(importlib.import_module("select_setting"), "run_training", no_run)
+    _script(monkeypatch, "select_setting", "--override", "algo.inertia_prior", "--values", "null", "auto", "--labels",
+            "default", "auto", "--envs", "planar5=planar:env.n_links=5", "arm2dof", "--from", str(tmp_path),
+            "--seeds", "6", "7", "--same-pairs", str(pairs), "--max-env-ratio", "1.05")
+    out = capsys.readouterr().out
+    assert "| planar5 | 6 | 0.5 | 0.1 | 0.200 |" in out
+    assert "| planar5 | 7 | = candidate (not run) | = baseline (not run: pairs.jsonl) | 1.000 |" in out
+    assert "| arm2dof | 6 | = candidate (not run)" in out and "| arm2dof | 7 | = candidate (not run)" in out
+    assert f"per env: planar5 {0.2 ** 0.5:.4f}, arm2dof 1.0000" in out
+    assert f"Geometric mean of the ratios: {0.2 ** 0.25:.4f}, so the default `algo.inertia_prior` is **auto**" in out
+
+
 def test_select_setting_runs_a_missing_run_on_the_labelled_plant_into_its_folder(tmp_path, monkeypatch):
     """A labelled plant (``NAME=ENV:OVERRIDE,...``) runs as ``+env=ENV`` with its overrides, into ``--from``'s folder."""
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))

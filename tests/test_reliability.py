@@ -214,8 +214,27 @@ def test_the_identification_sets_the_potential_unit_and_the_energy_unit_and_a_re
     assert mixed.controller.model.energy_scale == pytest.approx(force.scales["inertia_scale"])
     torch.testing.assert_close(torch.tensor(mixed.controller.model.inertia_prior),
                                torch.tensor(inverse.scales["inertia_matrix"]))
-    with pytest.raises(ValueError, match="inertia_prior: expected none, true or one of"):
+    # auto: the inverse fit's matrix where its scale is above the threshold times the forward fit's, none elsewhere
+    ratio = inverse.scales["inertia_scale"] / force.scales["inertia_scale"]
+    fires, stays = (trainer_for("force", inertia_prior="auto", inertia_prior_ratio=ratio * f) for f in (0.9, 1.1))
+    fires._identify(), stays._identify()
+    assert fires.scales["prior_ratio"] == pytest.approx(ratio) == stays.scales["prior_ratio"]
+    assert fires.scales["inertia_prior_set"] is True and stays.scales["inertia_prior_set"] is False
+    torch.testing.assert_close(torch.tensor(fires.controller.model.inertia_prior),
+                               torch.tensor(inverse.scales["inertia_matrix"]))
+    assert stays.controller.model.inertia_prior is None
+    # where auto does not fire, the run is the default's: the same weights after the identification round
+    default = trainer_for("force")
+    default._identify()
+    again = trainer_for("force", inertia_prior="auto", inertia_prior_ratio=ratio * 1.1)
+    again._identify()
+    for (name, a), b in zip(default.controller.model.state_dict().items(), again.controller.model.state_dict().values()):
+        assert torch.equal(a, b), name
+    assert fires.controller.model.energy_scale == pytest.approx(force.scales["inertia_scale"])
+    with pytest.raises(ValueError, match="inertia_prior: expected none, true, 'auto' or one of"):
         trainer_for("force", inertia_prior="exact")
+    with pytest.raises(ValueError, match="inertia_prior_ratio: expected a positive ratio"):
+        trainer_for("force", inertia_prior="auto", inertia_prior_ratio=0.0)
 
 
 def test_diverging_episodes_are_dropped_counted_and_training_goes_on():

@@ -110,7 +110,11 @@ class LLearningTrainer:
         inertia_prior: with ``calibrate``, also start the DeLaN's mass matrix from a fitted constant inertia
             (``DeLaN.inertia_prior``), where it is positive definite (``scales["inertia_prior_set"]`` says whether):
             ``True`` the fit of ``inertia_fit``, ``"forward"`` / ``"inverse"`` that fit whatever the unit's is
-            (``scales["prior_matrix"]``); ``None`` / ``False``: no prior.
+            (``scales["prior_matrix"]``); ``"auto"`` the inverse fit only where its inertia scale exceeds the
+            forward fit's by more than ``inertia_prior_ratio`` (``scales["prior_ratio"]``): where little of the
+            excitation's acceleration comes from the applied force, which attenuates the forward fit; ``None`` /
+            ``False``: no prior.
+        inertia_prior_ratio: ``inertia_prior="auto"``'s threshold on the inverse over the forward inertia scale.
         transition_sink: called with every batch of plant transitions, time along the last dimension: the
             identification's, each collection's and each validation reference's (e.g.
             :class:`~llearn_torchrl.data.DatasetRecorder`'s ``add``, to log the run in the dataset format).
@@ -185,6 +189,7 @@ class LLearningTrainer:
         potential_unit: str = "energy",
         inertia_fit: str = "forward",
         inertia_prior: bool | str | None = None,
+        inertia_prior_ratio: float = 3.5,
         transition_sink: Callable[[TensorDictBase], None] | None = None,
         noise_rule: Callable[[torch.nn.Module], float] | None = None,
         fit_tolerance: float | None = None,
@@ -206,9 +211,14 @@ class LLearningTrainer:
             raise ValueError(f"inertia_fit: expected one of {INERTIA_FITS}, got {inertia_fit!r}.")
         if inertia_prior is True:
             inertia_prior = inertia_fit
-        if inertia_prior not in (None, False, *INERTIA_FITS):
-            raise ValueError(f"inertia_prior: expected none, true or one of {INERTIA_FITS}, got {inertia_prior!r}.")
+        if inertia_prior not in (None, False, "auto", *INERTIA_FITS):
+            raise ValueError(f"inertia_prior: expected none, true, 'auto' or one of {INERTIA_FITS}, got "
+                             f"{inertia_prior!r}.")
+        if not inertia_prior_ratio > 0:
+            raise ValueError(f"inertia_prior_ratio: expected a positive ratio of inertia scales, got "
+                             f"{inertia_prior_ratio}.")
         self.inertia_fit, self.inertia_prior = inertia_fit, inertia_prior or None
+        self.inertia_prior_ratio = float(inertia_prior_ratio)
         if fit_tolerance is not None and not fit_tolerance > 0:
             raise ValueError(f"fit_tolerance: expected a positive relative force error or None, got {fit_tolerance}.")
         if max_update_chunks < 1:
@@ -448,10 +458,18 @@ class LLearningTrainer:
             self.scales = estimate_scales(q, qdot, qddot, u, angular, self.inertia_fit)
             self.controller.model.energy_scale = self.scales["inertia_scale"]
             if self.inertia_prior is not None:
-                prior = (self.scales if self.inertia_prior == self.inertia_fit
-                         else estimate_scales(q, qdot, qddot, u, angular, self.inertia_prior))["inertia_matrix"]
+                fits = {self.inertia_fit: self.scales}
+                for fit in INERTIA_FITS if self.inertia_prior == "auto" else (self.inertia_prior,):
+                    if fit not in fits:
+                        fits[fit] = estimate_scales(q, qdot, qddot, u, angular, fit)
+                wanted = True
+                if self.inertia_prior == "auto":
+                    ratio = fits["inverse"]["inertia_scale"] / fits["forward"]["inertia_scale"]
+                    self.scales["prior_ratio"] = ratio
+                    wanted = ratio > self.inertia_prior_ratio
+                prior = fits["inverse" if self.inertia_prior == "auto" else self.inertia_prior]["inertia_matrix"]
                 self.scales["prior_matrix"], self.scales["prior_fit"] = prior, self.inertia_prior
-                self.scales["inertia_prior_set"] = self._set_prior(prior)
+                self.scales["inertia_prior_set"] = wanted and self._set_prior(prior)
             self.scales["potential_scale"] = potential_unit(self.scales, self.potential_unit)
             self.controller.model.potential_scale = self.scales["potential_scale"]
             self.loss_module.force_scale.copy_(torch.as_tensor(self.scales["force_scale"]))

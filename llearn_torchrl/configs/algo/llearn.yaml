@@ -56,9 +56,13 @@ potential_unit: force    # the DeLaN's potential unit, set by the identification
 inertia_fit: forward     # the identification's constant-inertia fit behind the energy unit: forward (force on
                          # acceleration) | inverse (acceleration on force: the excitation's forces are independent of
                          # the state, so no attenuation; trainers.estimate_scales)
-inertia_prior: null      # start the DeLaN's mass matrix from a fitted constant inertia (DeLaN.inertia_prior), where
+inertia_prior: auto      # start the DeLaN's mass matrix from a fitted constant inertia (DeLaN.inertia_prior), where
                          # it is positive definite (scales.inertia_prior_set): true (inertia_fit's fit) | forward |
-                         # inverse (that fit, whatever the unit's) | null (none)
+                         # inverse (that fit, whatever the unit's) | auto (the inverse fit, only where its inertia
+                         # scale is above inertia_prior_ratio x the forward fit's: little of the excitation's
+                         # acceleration came from the force) | null (none). auto chosen on validation, unused seeds
+                         # (docs/results.md, inertia-prior-auto-selection: 0.991; it fires on the 5-link arm only)
+inertia_prior_ratio: 3.5 # auto's threshold (inverse over forward scale)
 identification_fraction: 0.04  # share of the budget spent on open-loop excitation before iteration 1, which sets
                                # the energy and force scales (env.inertia_scale / force_scale null)
 ablations: [oracle, modelfree, untrained, mlp]  # scored on the test references with L-Learning's final gains
