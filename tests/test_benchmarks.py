@@ -21,6 +21,17 @@ def _script(monkeypatch, name: str, *args: str):
     importlib.import_module(name).main()
 
 
+def _forbid_select_setting_runs(monkeypatch):
+    """benchmarks/select_setting.py with its training runs replaced by a failure: every figure must come from the
+    runs the test wrote or from a ratio of 1 by construction."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+
+    def no_run(*args, **kwargs):
+        raise AssertionError(f"no run was needed: {args}")
+
+    monkeypatch.setattr(importlib.import_module("select_setting"), "run_training", no_run)
+
+
 def test_quick_table_renders_into_a_runs_folder_not_yet_made(tmp_path, monkeypatch, capsys):
     runs = tmp_path / "not" / "made"
     _script(monkeypatch, "tables", "--env", "crazyflie", "--quick", "--render-only", "--runs", str(runs))
@@ -464,12 +475,7 @@ def test_select_setting_takes_a_candidate_that_ran_as_the_baseline_without_runni
         (run / "eval.json").write_text(json.dumps({"validation": {"rmse": rmse}, "fallback_refits": refits}))
     (tmp_path / "planar5-default-s7").mkdir()
     (tmp_path / "planar5-default-s7" / "eval.json").write_text(json.dumps({"validation": {"rmse": 1.0}}))
-    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
-
-    def no_run(*args, **kwargs):
-        raise AssertionError(f"no run was needed: {args}")
-
-    monkeypatch.setattr(importlib.import_module("select_setting"), "run_training", no_run)
+    _forbid_select_setting_runs(monkeypatch)
     _script(monkeypatch, "select_setting", "--override", "algo.refit", "--values", "continue", "fallback", "--labels",
             "default", "fallback", "--envs", "planar5=planar:env.n_links=5", "arm2dof", "--from", str(tmp_path),
             "--seeds", "7", "--same-when", "fallback_refits")
@@ -490,12 +496,7 @@ def test_select_setting_skips_the_pairs_a_probe_marked_as_the_baseline_and_runs_
     pairs.write_text(json.dumps({"env": "planar5", "seed": 6, "same": False}) + "\n"
                      + json.dumps({"env": "planar5", "seed": 7, "same": True}) + "\n"
                      + "".join(json.dumps({"env": "arm2dof", "seed": seed, "same": True}) + "\n" for seed in (6, 7)))
-    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
-
-    def no_run(*args, **kwargs):
-        raise AssertionError(f"no run was needed: {args}")
-
-    monkeypatch.setattr(importlib.import_module("select_setting"), "run_training", no_run)
+    _forbid_select_setting_runs(monkeypatch)
     _script(monkeypatch, "select_setting", "--override", "algo.inertia_prior", "--values", "null", "auto", "--labels",
             "default", "auto", "--envs", "planar5=planar:env.n_links=5", "arm2dof", "--from", str(tmp_path),
             "--seeds", "6", "7", "--same-pairs", str(pairs), "--max-env-ratio", "1.05")

@@ -223,6 +223,7 @@ def test_the_identification_sets_the_potential_unit_and_the_energy_unit_and_a_re
     torch.testing.assert_close(torch.tensor(fires.controller.model.inertia_prior),
                                torch.tensor(inverse.scales["inertia_matrix"]))
     assert stays.controller.model.inertia_prior is None
+    assert fires.controller.model.energy_scale == pytest.approx(force.scales["inertia_scale"])
     # where auto does not fire, the run is the default's: the same weights after the identification round
     default = trainer_for("force")
     default._identify()
@@ -230,7 +231,6 @@ def test_the_identification_sets_the_potential_unit_and_the_energy_unit_and_a_re
     again._identify()
     for (name, a), b in zip(default.controller.model.state_dict().items(), again.controller.model.state_dict().values()):
         assert torch.equal(a, b), name
-    assert fires.controller.model.energy_scale == pytest.approx(force.scales["inertia_scale"])
     with pytest.raises(ValueError, match="inertia_prior: expected none, true, 'auto' or one of"):
         trainer_for("force", inertia_prior="exact")
     with pytest.raises(ValueError, match="inertia_prior_ratio: expected a positive ratio"):
