@@ -97,6 +97,8 @@ PLANS = {
                    quick=False),
             Method("mppi-mlp", "MPPI on MLP (PETS-like)", ("algo=mppi", "algo.build.world_model=mlp"), (10000,),
                    quick=False),  # the arm's budget: a planner step per plant step is slow here
+            # levelled TD3 with its shipped settings (the arm's tuned ones lost to them there, so none are borrowed)
+            Method("td3", "levelled TD3", ("algo=td3", "algo.level=true"), (100000,), quick=False),
         ],
     },
     # The planar 3-link arm: L-Learning's runs at 10,000 steps, with their ablation rows, are protocol-planar3.json's
