@@ -93,10 +93,11 @@ PLANS = {
                    ("algo=sysid", "algo.build.identification_fraction=1.0"), (8, 25, 100, 250, 1000, 10000)),
             Method("adaptive", "Slotine-Li adaptive (structure known)", ("algo=adaptive",), (100000,)),
             Method("llearn", "**L-Learning**", _LLEARN, (100000,)),
-            Method("mppi-delan", "MPPI on DeLaN", ("algo=mppi", "algo.build.world_model=delan"), (10000,),
+            # the arm's budget and L-Learning's (about 10 min a run here at 100,000: a planner step per plant step)
+            Method("mppi-delan", "MPPI on DeLaN", ("algo=mppi", "algo.build.world_model=delan"), (10000, 100000),
                    quick=False),
-            Method("mppi-mlp", "MPPI on MLP (PETS-like)", ("algo=mppi", "algo.build.world_model=mlp"), (10000,),
-                   quick=False),  # the arm's budget: a planner step per plant step is slow here
+            Method("mppi-mlp", "MPPI on MLP (PETS-like)", ("algo=mppi", "algo.build.world_model=mlp"), (10000, 100000),
+                   quick=False),
             # levelled TD3 with its shipped settings (the arm's tuned ones lost to them there, so none are borrowed)
             Method("td3", "levelled TD3", ("algo=td3", "algo.level=true"), (100000,), quick=False),
         ],
