@@ -58,6 +58,8 @@ _LLEARN = ("algo=llearn", "algo.ablations=[]")
 # L-Learning with a larger fitting budget (issue 8: the planar 3-link fit was under-trained at 1,000 updates per
 # iteration and lr 0.003, the default then); the same plant steps, not the default recipe: a fixed 4000 per round (no
 # fit tolerance), force noise and one energy unit, the recipe when its runs were made
+# SysID's budgets run up to L-Learning's own (issue 9: every method at L-Learning's budget), though it reaches the
+# oracle in far fewer plant steps
 _FIT4X = Method("llearn-fit4x", "L-Learning, 4x updates (4000 per iteration, lr 0.01; force noise, one energy unit)",
                 ("algo=llearn", "algo.optim.lr=0.01", "algo.updates_per_iteration=4000", "algo.fit_tolerance=null",
                  "algo.noise_shape=force", "algo.potential_unit=energy"),
@@ -69,7 +71,7 @@ PLANS = {
             Method("oracle", "oracle (true model, its own gains)", ("algo=oracle",), (10000,)),
             Method("modelfree", "model-free (D = C = G = 0)", ("algo=modelfree",), (10000,)),
             Method("sysid", "least-squares SysID (structure known)",
-                   ("algo=sysid", "algo.build.identification_fraction=1.0"), (8, 25, 50, 100, 250, 500, 1000)),
+                   ("algo=sysid", "algo.build.identification_fraction=1.0"), (8, 25, 50, 100, 250, 500, 1000, 10000)),
             Method("adaptive", "Slotine-Li adaptive (structure known)", ("algo=adaptive",), (10000,)),
             Method("llearn", "**L-Learning**", _LLEARN, (2000, 5000, 10000),
                    per_budget={2000: ("collector.iterations=2",)}),
@@ -90,7 +92,7 @@ PLANS = {
             Method("oracle", "oracle (true model, its own gains)", ("algo=oracle",), (100000,)),
             Method("modelfree", "model-free (D = C = G = 0)", ("algo=modelfree",), (100000,)),
             Method("sysid", "least-squares SysID (structure known)",
-                   ("algo=sysid", "algo.build.identification_fraction=1.0"), (8, 25, 100, 250, 1000, 10000)),
+                   ("algo=sysid", "algo.build.identification_fraction=1.0"), (8, 25, 100, 250, 1000, 10000, 100000)),
             Method("adaptive", "Slotine-Li adaptive (structure known)", ("algo=adaptive",), (100000,)),
             Method("llearn", "**L-Learning**", _LLEARN, (100000,)),
             # the arm's budget and L-Learning's (about 10 min a run here at 100,000: a planner step per plant step)
@@ -111,7 +113,7 @@ PLANS = {
             Method("oracle", "oracle (true model, its own gains)", ("algo=oracle",), (10000,)),
             Method("modelfree", "model-free (D = C = G = 0)", ("algo=modelfree",), (10000,)),
             Method("sysid", "least-squares SysID (structure known)",
-                   ("algo=sysid", "algo.build.identification_fraction=1.0"), (25, 100, 1000)),
+                   ("algo=sysid", "algo.build.identification_fraction=1.0"), (25, 100, 1000, 10000)),
             Method("adaptive", "Slotine-Li adaptive (structure known)", ("algo=adaptive",), (10000,)),
             Method("llearn", "**L-Learning**", _LLEARN, (10000,)),
             _FIT4X,
