@@ -21,18 +21,18 @@ import yaml
 from _report import command, machine, stamp, write_section
 
 from llearn_torchrl.checkpoint import load_controller
-from llearn_torchrl.envs import TrajectoryStack, random_spline
+from llearn_torchrl.envs import TrajectoryStack
 from llearn_torchrl.envs.planar import PlanarArm, PlanarArmEnv
+from llearn_torchrl.envs.registry import PlanarArmTask
 from llearn_torchrl.evaluation import evaluate_suite
 from llearn_torchrl.models import DeLaN, ModelFree
 from llearn_torchrl.modules import LyapunovController
 
 
-def fresh_splines(n: int, seeds: list[int], *, amplitude: float = 0.5, offset: float = 0.8) -> dict:
-    """Splines drawn like ``joint_reference("spline", ...)`` about the hanging pose, one per seed."""
-    half = offset + amplitude / 2
-    return {f"spline_{s}": random_spline([-half] * n, [half] * n, waypoints=8, duration=15.0, hold=2.0, start=[0.0] * n,
-                                         generator=torch.Generator().manual_seed(s)) for s in seeds}
+def fresh_splines(n: int, seeds: list[int]) -> dict:
+    """Splines drawn like the suite's ``spline`` about the hanging pose (``joint_reference``), one per seed."""
+    task = PlanarArmTask(n)
+    return {f"spline_{s}": task.reference("spline", spline_seed=s) for s in seeds}
 
 
 def score(controller: LyapunovController, references: dict, plant: dict, n: int) -> dict[str, float]:

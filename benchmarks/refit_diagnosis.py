@@ -36,9 +36,14 @@ def _buffer(trainer: dict) -> TensorDict:
                        "next": {"q": rows["next", "q"], "qdot": rows["next", "qdot"]}}, batch_size=rows.batch_size)
 
 
-def _fit(controller, data: TensorDict, trainer: dict, algo: dict, updates: int, seed: int) -> float:
-    loss = DeLaNLoss(controller.model, control_dt=controller.control_dt,
+def _loss(controller, trainer: dict) -> DeLaNLoss:
+    """The trainer's loss on ``controller``'s model: finite-difference accelerations, the run's force scale."""
+    return DeLaNLoss(controller.model, control_dt=controller.control_dt,
                      force_scale=torch.tensor(trainer["scales"]["force_scale"]))
+
+
+def _fit(controller, data: TensorDict, trainer: dict, algo: dict, updates: int, seed: int) -> float:
+    loss = _loss(controller, trainer)
     optimizer = make_optimizer(controller.model, lr=algo["optim"]["lr"])
     schedule = make_lr_scheduler(optimizer, total_updates=updates, warmup_updates=algo["optim"]["warmup_updates"],
                                  final_fraction=algo["optim"]["final_lr_fraction"])

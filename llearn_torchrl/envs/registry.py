@@ -84,12 +84,13 @@ JOINT_PROTOCOL = {"train": "random_mix", "validation": ["validation_sine", "vali
 
 
 def joint_reference(name: str, nominal, *, amplitude: float, offset: float, frequency=(0.3, 3.0), batch_size=(),
-                    duration: float = 20.0) -> Trajectory:
+                    duration: float = 20.0, spline_seed: int = 11) -> Trajectory:
     """The n-joint references of the split protocol, about ``nominal`` (``n`` rad), scaled by ``amplitude``.
 
     * ``sine``: joint ``i`` follows ``amplitude * sin(w_i t)``, ``w_i`` = 1.0, 1.3, 1.6, ... rad/s (blended in from rest).
     * ``chirp``: ``0.8 * amplitude``, a sweep from 0.3 to 3 rad/s.
-    * ``spline``: 8 random waypoints within ``nominal +- (offset + amplitude / 2)`` (seed 11), 15 s.
+    * ``spline``: 8 random waypoints within ``nominal +- (offset + amplitude / 2)`` (seed ``spline_seed``, 11 for
+      the suite's; another seed draws a fresh spline the same way, as the held-out diagnoses do), 15 s.
     * ``lissajous``: ``amplitude`` at incommensurate 1.3-2.6 rad/s, phases spread.
     * ``fast_sine``: ``0.6 * amplitude`` at 2 to 3 rad/s, 10 s.
     * ``random_sine``: a training family, 5 s members of three sines per joint within ``frequency``, excursions
@@ -117,7 +118,7 @@ def joint_reference(name: str, nominal, *, amplitude: float, offset: float, freq
     if name == "spline":
         half = offset + amplitude / 2
         return random_spline((nominal - half).tolist(), (nominal + half).tolist(), waypoints=8, duration=15.0, hold=2.0,
-                             start=nominal.tolist(), generator=torch.Generator().manual_seed(11))
+                             start=nominal.tolist(), generator=torch.Generator().manual_seed(int(spline_seed)))
     if name == "lissajous":
         frequency_i = (1.3 + 1.3 * steps / max(n - 1, 1)).unsqueeze(-1)
         phase = (math.pi * steps / n).unsqueeze(-1)
@@ -162,8 +163,10 @@ class PlanarArmTask(_OptionsTask):
         keys = ("masses", "lengths", "inertias", "payload", "gravity_constant")
         return PlanarArm(self.n_links, **{k: self.options[k] for k in keys if k in self.options})
 
-    def reference(self, name, batch_size=()):
-        return joint_reference(name, [0.0] * self.n_links, amplitude=0.5, offset=0.8, batch_size=batch_size)
+    def reference(self, name, batch_size=(), **kwargs):
+        """``kwargs``: :func:`joint_reference`'s (e.g. ``spline_seed``)."""
+        return joint_reference(name, [0.0] * self.n_links, amplitude=0.5, offset=0.8, batch_size=batch_size,
+                               **kwargs)
 
 
 class IiwaTask(_OptionsTask):
@@ -189,11 +192,12 @@ class IiwaTask(_OptionsTask):
 
         return URDFArm(self.urdf_path)
 
-    def reference(self, name, batch_size=()):
+    def reference(self, name, batch_size=(), **kwargs):
+        """``kwargs``: :func:`joint_reference`'s (e.g. ``spline_seed``)."""
         from llearn_torchrl.envs.urdf import IIWA_NOMINAL
 
         return joint_reference(name, IIWA_NOMINAL, amplitude=0.25, offset=0.3, frequency=(0.3, 1.5),
-                               batch_size=batch_size)
+                               batch_size=batch_size, **kwargs)
 
 
 ENVS = {"arm2dof": Arm2DOFTask, "crazyflie": CrazyflieTask, "planar": PlanarArmTask, "iiwa": IiwaTask}
