@@ -287,7 +287,8 @@ def _check_levelled(result: dict, algo: str) -> None:
     assert ("law_gains" in result["scales"]) == (algo == "residual_sac")
 
 
-@pytest.mark.parametrize("algo", [("algo=sac", "algo.level=true"), ("algo=residual_sac",)], ids=["sac", "residual_sac"])
+@pytest.mark.parametrize("algo", [("algo=sac", "algo.level=true"), ("algo=residual_sac",), ("algo=td3", "algo.level=true")],
+                         ids=["sac", "residual_sac", "td3"])
 def test_tiny_levelled_rl_on_the_crazyflie_counts_every_plant_step(tmp_path, algo):
     """Issue 9's levelled RL (and residual SAC, on the model-free law) on the drone: the split protocol through
     algo.build on the PyBullet quadrotor, with every plant step counted: excitation, collection and the validation
@@ -319,7 +320,7 @@ def test_the_rl_sweep_composes_and_scores_on_validation():
 
 
 @pytest.mark.parametrize("algo, sweep", [(("algo=sac", "algo.level=true"), "rl"), (("algo=residual_sac",), "rl"),
-                                         (("algo=llearn",), "llearn")])
+                                         (("algo=td3", "algo.level=true"), "rl"), (("algo=llearn",), "llearn")])
 def test_every_swept_setting_is_a_key_of_its_method_and_the_budget_is_shared(algo, sweep):
     """A typo in a sweep's search space would add a key no run reads (Hydra's `+` is not needed for a sweeper param
     that does not exist, so nothing else catches it): every swept key must exist in the method's own config."""
