@@ -137,8 +137,9 @@ TUNED = {"llearn": ("algo=llearn",), "sac": ("algo=sac", "algo.level=true"), "re
 TUNED_BUDGETS = {"arm2dof": {"sac": (10000, 50000), "residual_sac": (10000, 50000), "td3": (10000, 50000)}}
 # issue 9: where a full sweep would not fit this machine, an env reuses another env's choices (the arm's, swept on its
 # validation references): env -> method -> (the swept env, the budgets). The Crazyflie's RL rows run at L-Learning's
-# budget there, 100,000 plant steps
-BORROWED = {"crazyflie": {"sac": ("arm2dof", (100000,)), "residual_sac": ("arm2dof", (100000,))}}
+# budget there, 100,000 plant steps; L-Learning borrows its tuned settings the same way (the same tuning budget)
+BORROWED = {"crazyflie": {"llearn": ("arm2dof", (100000,)), "sac": ("arm2dof", (100000,)),
+                          "residual_sac": ("arm2dof", (100000,))}}
 
 
 def plan_methods(env: str) -> list[Method]:
