@@ -374,19 +374,25 @@ def _steps(hit: dict | None, smallest: int) -> str:
     return f"{bound}{hit['samples']:.0f} (T = {hit['budget']})"
 
 
+def tuned_rows(names, key: str) -> list[str]:
+    """The tuned rows of method ``key`` among ``names``: its own study's (``KEY-tuned``) and those borrowed from another
+    env's study (``KEY-ENV-tuned``, ``BORROWED``)."""
+    return [name for name in names if re.fullmatch(rf"{re.escape(key)}(-[a-z0-9]+)?-tuned", name)]
+
+
 def same_gains_ratios(runs: dict, refs: list[str], table_oracle: dict) -> dict:
     """For each tuned row whose runs carry the ``oracle`` and ``modelfree`` ablations (the same law with the run's
     final gains on the true model and on none): the row over that oracle, that oracle over the table's, and the
     model-free law over that oracle (geometric means over the references of the median ratios)."""
     out = {}
-    for key in TUNED:
-        for budget, seeds in runs.get(f"{key}-tuned", {}).items():
+    for name in (name for key in TUNED for name in tuned_rows(runs, key)):
+        for budget, seeds in runs[name].items():
             if not all({"oracle", "modelfree"} <= set(r.get("ablations", {})) for r in seeds):
                 continue
             med = lambda rows: {ref: median([r["test"][ref]["rmse"] for r in rows]) for ref in refs}  # noqa: E731
             own, oracle = med(seeds), med([{"test": r["ablations"]["oracle"]} for r in seeds])
             free = med([{"test": r["ablations"]["modelfree"]} for r in seeds])
-            out.setdefault(key, {})[budget] = {
+            out.setdefault(name, {})[budget] = {
                 "tuned_over_oracle": geomean([own[ref] / oracle[ref] for ref in refs]),
                 "oracle_over_table": geomean([oracle[ref] / table_oracle[ref] for ref in refs]),
                 "modelfree_over_oracle": geomean([free[ref] / oracle[ref] for ref in refs])}
@@ -493,16 +499,15 @@ def commentary(summary: dict, labels: dict[str, str], refs: list[str], reach: di
                          + (f"; median wall time per run {more['wall_s']:.0f} s against {base['wall_s']:.0f} s (runs at "
                             "different times and machine loads: an indication only)" if more["wall_s"] and base["wall_s"] else "")
                          + ".")
-    for key in TUNED:  # each tuned row against its method's shipped settings at the same budget
-        if f"{key}-tuned" not in methods or key not in methods:
-            continue
-        for budget in sorted(set(methods[key]) & set(methods[f"{key}-tuned"])):
-            base, tuned = methods[key][budget], methods[f"{key}-tuned"][budget]
+    # each tuned row (its own env's study or a borrowed one) against its method's shipped settings, same budget
+    for key, name in [(method, row) for method in TUNED for row in tuned_rows(methods, method)]:
+        for budget in sorted(set(methods.get(key, {})) & set(methods[name])):
+            base, tuned = methods[key][budget], methods[name][budget]
             lower = [ref for ref in refs if tuned["median"][ref] < base["median"][ref]]
-            lines.append(f"- At T = {budget}, {labels[f'{key}-tuned']}: geometric-mean ratio to the oracle "
+            lines.append(f"- At T = {budget}, {labels[name]}: geometric-mean ratio to the oracle "
                          f"{_fmt(tuned['geomean_ratio'])} against {_fmt(base['geomean_ratio'])} with the shipped "
                          f"settings; lower median RMSE on {lower or 'no reference'}.")
-            own = same_gains.get(key, {}).get(budget)
+            own = same_gains.get(name, {}).get(budget)
             if own:
                 lines.append(f"  Against its own same-gains ablations (the true model, and no model, with the tuned run's "
                              f"final gains; geometric mean over the references of the median ratio): "

@@ -457,9 +457,16 @@ def test_a_tuned_l_learning_row_is_read_against_its_own_same_gains_oracle(monkey
     runs = {"llearn-tuned": {10000: [{"test": test(2.0, 8.0), "ablations": {"oracle": test(1.0, 2.0),
                                                                              "modelfree": test(10.0, 40.0)}}] * 3},
             "sac-tuned": {10000: [{"test": test(5.0, 5.0)}] * 3}}
+    # a row borrowed from another env's study (peers.BORROWED) is read against its own ablations the same way
+    runs["llearn-arm2dof-tuned"] = {100000: [{"test": test(3.0, 3.0), "ablations": {"oracle": test(3.0, 1.0),
+                                                                                   "modelfree": test(3.0, 1.0)}}]}
+    runs["residual_sac-tuned"] = runs["llearn-tuned"]  # another method's key: not one of llearn's rows
+    assert peers.tuned_rows(runs, "llearn") == ["llearn-tuned", "llearn-arm2dof-tuned"]
+    assert peers.tuned_rows(runs, "sac") == ["sac-tuned"]
     ratios = peers.same_gains_ratios(runs, refs, {"sine": 2.0, "quintic": 8.0})
-    assert list(ratios) == ["llearn"]
-    got = ratios["llearn"][10000]
+    assert list(ratios) == ["llearn-tuned", "llearn-arm2dof-tuned", "residual_sac-tuned"]
+    assert ratios["llearn-arm2dof-tuned"][100000]["tuned_over_oracle"] == pytest.approx(3.0 ** 0.5)  # 1x and 3x
+    got = ratios["llearn-tuned"][10000]
     assert got["tuned_over_oracle"] == pytest.approx((2.0 * 4.0) ** 0.5)  # 2x and 4x its own oracle
     assert got["oracle_over_table"] == pytest.approx((0.5 * 0.25) ** 0.5)  # 1 / 2 and 2 / 8
     assert got["modelfree_over_oracle"] == pytest.approx((10.0 * 20.0) ** 0.5)  # 10 / 1 and 40 / 2
