@@ -76,7 +76,7 @@ def geomean(values) -> float:
     return math.exp(sum(math.log(v) for v in values) / len(values)) if all(map(math.isfinite, values)) else math.inf
 
 
-def diagnose(run: Path, seeds: list[int], refits: list[tuple[float, int]]) -> list[dict]:
+def diagnose(run: Path, seeds: list[int], refits: list[tuple[float, int]], swaps=SWAPS) -> list[dict]:
     state = torch.load(run / "state.pt", weights_only=False, map_location="cpu")
     trainer, config = state["trainer"], state["config"]
     env_cfg = config["env"]
@@ -90,7 +90,7 @@ def diagnose(run: Path, seeds: list[int], refits: list[tuple[float, int]]) -> li
     oracle = _score(task, references, true, gains)
     data = _buffer(trainer)
     models = [(f"true {', '.join(swap)}" if swap else "learned (the kept model)", Hybrid(kept.model, true, swap)
-               if swap else kept.model, None if swap else _force_error(kept, data, trainer)) for swap in SWAPS]
+               if swap else kept.model, None if swap else _force_error(kept, data, trainer)) for swap in swaps]
     for lr, updates in refits:
         refit = copy.deepcopy(kept)
         algo = copy.deepcopy(config["algo"])

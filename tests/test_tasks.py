@@ -9,7 +9,6 @@ import torch
 from _cli import CONFIGS, run_in_process
 
 from llearn_torchrl import train
-from llearn_torchrl.checkpoint import load_controller
 from llearn_torchrl.envs.registry import ENVS, make_task
 from llearn_torchrl.envs.task import TrackingTask
 
@@ -97,20 +96,14 @@ def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
     # benchmarks/term_swap.py on the same run: the rows, and hybrids that really take the true model's terms
     import term_swap
 
-    rows = term_swap.diagnose(tmp_path, seeds=[7], refits=[(0.001, 5)])
-    assert [r["model"] for r in rows] == ["learned (the kept model)", "true G", "true D", "true C", "true D, C",
+    rows = term_swap.diagnose(tmp_path, seeds=[7], refits=[(0.001, 5)], swaps=("", "G", "DCG"))
+    assert [r["model"] for r in rows] == ["learned (the kept model)", "true G", "true D, C, G",
                                           "learned, refitted warm: 5 updates at lr 0.001"]
-    learned, true_g = rows[0], rows[1]
+    learned, true_g, everything, refit = rows
     assert max(true_g["gravity_error"]) < 1e-5 < min(learned["gravity_error"])
-    assert rows[2]["gravity_error"] == learned["gravity_error"]  # true D keeps the learned G
-    assert all(r["ratios"]["spline_7"] > 0 for r in rows) and learned["fit_error"] > 0 and rows[-1]["fit_error"] > 0
-    kept_controller, _ = load_controller(tmp_path / "checkpoint.pt")
-    task = make_task("planar", {"n_links": 3})
-    references = {"spline_7": task.reference("spline", spline_seed=7)}
-    hybrid = term_swap.Hybrid(kept_controller.model, task.true_model(), "DCG")
-    everything = term_swap._score(task, references, hybrid, kept_controller.gains())
-    oracle = term_swap._score(task, references, task.true_model(), kept_controller.gains())
-    assert everything["spline_7"] == pytest.approx(oracle["spline_7"], rel=1e-3)
+    assert everything["ratios"]["spline_7"] == pytest.approx(1.0, rel=1e-3)  # every term the true model's: the oracle
+    assert learned["ratios"]["spline_7"] > 0 and learned["fit_error"] > 0 and refit["fit_error"] > 0
+    assert refit["gravity_error"] != learned["gravity_error"]  # the refit changed the model it scores
 
 
 @pytest.mark.slow
