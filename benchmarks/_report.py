@@ -43,6 +43,14 @@ def run_training(overrides: list[str], out_dir: Path) -> dict:
     return run(cfg, out_dir)
 
 
+def geomean(values) -> float:
+    """The geometric mean of positive finite ``values``; ``inf`` when any is not (a diverged run) or there are none."""
+    values = list(values)
+    if not values or not all(0 < v < math.inf for v in values):
+        return math.inf
+    return math.exp(sum(math.log(v) for v in values) / len(values))
+
+
 def machine() -> str:
     cpu = platform.processor() or ""
     try:

@@ -13,12 +13,11 @@ only (not counted as training samples: the runs are finished). ``--write`` also 
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 import torch
 import yaml
-from _report import command, machine, stamp, write_section
+from _report import command, geomean, machine, stamp, write_section
 
 from llearn_torchrl.checkpoint import load_controller
 from llearn_torchrl.envs import TrajectoryStack
@@ -75,9 +74,6 @@ def main() -> None:
         write(rows, args.seeds)
 
 
-def geomean(values) -> float:
-    values = list(values)
-    return math.exp(sum(math.log(v) for v in values) / len(values)) if all(map(math.isfinite, values)) else math.inf
 
 
 def write(rows: list[dict], seeds: list[int]) -> None:

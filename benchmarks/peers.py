@@ -32,7 +32,7 @@ from pathlib import Path
 import _report
 import sweep
 import torch
-from _report import command, machine, run_training, stamp, validation_fitted, write_section
+from _report import command, geomean, machine, run_training, stamp, validation_fitted, write_section
 
 TOLERANCE = 1.1  # "within 1.1x the oracle": a method's median RMSE over the oracle's median RMSE
 
@@ -316,10 +316,6 @@ def protocol_runs(env: str, budget: int) -> tuple[list[dict], str]:
 def median(values: list[float]) -> float:
     """The median, with a diverged run (inf or nan) counted as inf: it can only push the median up."""
     return statistics.median([v if math.isfinite(v) else math.inf for v in values])
-
-
-def geomean(values: list[float]) -> float:
-    return math.exp(statistics.fmean(math.log(v) for v in values)) if all(0 < v < math.inf for v in values) else math.inf
 
 
 def summarise(runs: dict[str, dict[int, list[dict]]], refs: list[str]) -> dict:

@@ -22,16 +22,10 @@ import math
 from pathlib import Path
 
 import yaml
-from _report import command, machine, stamp, write_section
+from _report import command, geomean, machine, stamp, write_section
 
 QUIET = ("logger=", "progress=", "plot=", "hydra.run.dir=")
 ABLATION_ROWS = ("modelfree", "untrained", "mlp")
-
-
-def geometric_mean(values: list[float]) -> float:
-    if not values or not all(math.isfinite(v) and v > 0 for v in values):
-        return math.inf
-    return math.exp(sum(math.log(v) for v in values) / len(values))
 
 
 def overrides(run: Path) -> str:
@@ -53,14 +47,14 @@ def summarise(run: Path) -> dict:
     ratio = {k: result["test"][k]["rmse"] / oracle[k]["rmse"] for k in names}
     itae = {k: result["test"][k]["itae"] / oracle[k]["itae"] for k in names}
     modelfree = result["ablations"].get("modelfree", {})
-    rows = {row: geometric_mean([result["ablations"][row][k]["rmse"] / oracle[k]["rmse"] for k in names])
+    rows = {row: geomean([result["ablations"][row][k]["rmse"] / oracle[k]["rmse"] for k in names])
             for row in ABLATION_ROWS if row in result["ablations"]}
     return {
         "run": str(run), "overrides": overrides(run), "env": result["env"], "seed": result["seed"],
         "samples": result["samples"], "validation_rmse": result["validation"]["rmse"],
         "selected_iteration": result.get("selected_iteration"), "wall_s": result.get("wall_s"),
         "energy_unit": result.get("energy_unit"),
-        "ratio": ratio, "itae_ratio": itae, "geometric_mean": geometric_mean(list(ratio.values())),
+        "ratio": ratio, "itae_ratio": itae, "geometric_mean": geomean(ratio.values()),
         "ablations": rows,
         "discriminating": {k: bool(modelfree) and modelfree[k]["rmse"] >= 3 * oracle[k]["rmse"] for k in names},
         "eval": result,

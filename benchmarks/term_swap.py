@@ -16,11 +16,10 @@ from __future__ import annotations
 
 import argparse
 import copy
-import math
 from pathlib import Path
 
 import torch
-from _report import command, machine, stamp, write_section
+from _report import command, geomean, machine, stamp, write_section
 from refit_diagnosis import _buffer, _fit, _loss
 
 from llearn_torchrl.checkpoint import load_controller
@@ -69,11 +68,6 @@ def _force_error(controller, data, trainer: dict, batches: int = 20, batch_size:
     errors = [float(loss(data[torch.randint(len(data), (batch_size,), generator=generator)])["force_relative_error"])
               for _ in range(batches)]
     return sum(errors) / batches
-
-
-def geomean(values) -> float:
-    values = list(values)
-    return math.exp(sum(math.log(v) for v in values) / len(values)) if all(map(math.isfinite, values)) else math.inf
 
 
 def diagnose(run: Path, seeds: list[int], refits: list[tuple[float, int]], swaps=SWAPS) -> list[dict]:
