@@ -1,6 +1,7 @@
 """Issue 8's diagnosis of a trained joint-space run: which learned term of eq. (4) limits its tracking?
 
     python benchmarks/term_swap.py RUN_DIR [RUN_DIR ...] [--seeds 201 202 203 204 205] [--refit 0.001:12000] [--write]
+    python benchmarks/term_swap.py RUN_DIR ... --swaps G --write --section potential-basis-splines  # learned, true G
 
 For each finished L-Learning run on a joint-space task (planar, iiwa: its ``checkpoint.pt`` and ``state.pt``), hybrid
 models take some of ``D``, ``C``, ``G`` from the true model and the rest from the learned one. Each drives the run's
@@ -133,7 +134,10 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[201, 202, 203, 204, 205])
     parser.add_argument("--refit", action="append", default=[], metavar="LR:UPDATES",
                         help="also refit the kept model warm on its buffer at this rate and update count")
+    parser.add_argument("--swaps", nargs="*", default=[t for t in SWAPS if t], choices=[t for t in SWAPS if t],
+                        help="the hybrid rows beside the learned model's (the true model's terms in each)")
     parser.add_argument("--write", action="store_true", help="write the table to docs/results.md")
+    parser.add_argument("--section", default="term-swap", help="the section --write fills")
     args = parser.parse_args()
     torch.set_num_threads(1)
     refits = []
@@ -143,11 +147,11 @@ def main() -> None:
             refits.append((float(lr), int(updates)))
         except ValueError:
             parser.error(f"--refit: expected LR:UPDATES such as 0.001:12000, got {spec!r}")
-    rows = [row for run in args.runs for row in diagnose(run, args.seeds, refits)]
+    rows = [row for run in args.runs for row in diagnose(run, args.seeds, refits, swaps=("", *args.swaps))]
     text = render(rows, args.seeds)
     print(text)
     if args.write:
-        write_section("term-swap", text, {"rows": rows, "seeds": args.seeds, "date": stamp(), "machine": machine()})
+        write_section(args.section, text, {"rows": rows, "seeds": args.seeds, "date": stamp(), "machine": machine()})
 
 
 if __name__ == "__main__":

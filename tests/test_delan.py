@@ -9,14 +9,18 @@ from llearn_torchrl.models import DeLaN
                         (3, [True, False, True], "tanh", {"diagonal_shift": 1.0, "diagonal_min": 0.1, "energy_scale": 1e-3}),
                         (3, True, "tanh", {"energy_scale": 0.3, "learn_energy_scale": True}),
                         (3, [True, True, False], "tanh", {"energy_scale": 0.3, "potential_scale": 20.0,
-                                                          "learn_energy_scale": True})],
-                ids=["arm-like", "mixed-scaled", "learned-scale", "potential-unit"])
+                                                          "learn_energy_scale": True}),
+                        (3, [True, False, True], "tanh", {"potential_scale": 5.0, "potential_basis": "multilinear"})],
+                ids=["arm-like", "mixed-scaled", "learned-scale", "potential-unit", "multilinear-basis"])
 def model(request):
     n, angular, activation, kwargs = request.param
     model = DeLaN(n, hidden_sizes=(16, 16), angular=angular, activation=activation, **kwargs).double()
     if model.learn_energy_scale:  # away from its initial 0, so every path must carry the factor
         with torch.no_grad():
             model.log_energy_gain.fill_(0.7)
+    if model.potential_basis is not None:  # away from their initial 0, so every path must carry the basis
+        with torch.no_grad():
+            model.potential_weights.normal_(generator=torch.Generator().manual_seed(1))
     return model
 
 
@@ -124,6 +128,32 @@ def test_angular_coordinates_are_periodic():
     q, qdot = torch.randn(4, 2), torch.randn(4, 2)
     for a, b in zip(model.terms(q, qdot), model.terms(q + 2 * torch.pi, qdot)):
         torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4)
+
+
+def test_multilinear_basis_holds_a_chains_gravity_exactly():
+    """A 3-link planar chain's potential is w^T phi(q) for some w: least squares on the basis alone recovers G to
+    float precision (the networks' part set to zero), with no parameter of the chain given to the model."""
+    from llearn_torchrl.envs.planar import PlanarArm
+
+    arm = PlanarArm(3, masses=[1.0, 0.7, 0.4], lengths=[0.7, 0.5, 0.3])
+    model = DeLaN(3, hidden_sizes=(8,), potential_basis="multilinear").double()
+    assert model.potential_weights.numel() == 27 and not model.potential_weights.any()
+    with torch.no_grad():
+        model.potential_net[-1].weight.zero_()
+    q = torch.rand(200, 3, dtype=torch.float64) * 4 - 2
+    # the basis's gradients, one weight at a time, regress the true G
+    columns = []
+    with torch.no_grad():
+        for k in range(27):
+            model.potential_weights.zero_()
+            model.potential_weights[k] = 1.0
+            columns.append(model.gravity(q).reshape(-1))
+        w = torch.linalg.lstsq(torch.stack(columns, -1), arm.gravity(q).reshape(-1, 1)).solution.squeeze(-1)
+        model.potential_weights.copy_(w)
+        q_new = torch.rand(50, 3, dtype=torch.float64) * 4 - 2
+        torch.testing.assert_close(model.gravity(q_new), arm.gravity(q_new), atol=1e-9, rtol=1e-9)
+    with pytest.raises(ValueError, match="potential_basis"):
+        DeLaN(2, potential_basis="fourier")
 
 
 def test_constructor_errors():

@@ -9,6 +9,7 @@ import torch
 from _cli import CONFIGS, run_in_process
 
 from llearn_torchrl import train
+from llearn_torchrl.checkpoint import load_controller
 from llearn_torchrl.envs.registry import ENVS, make_task
 from llearn_torchrl.envs.task import TrackingTask
 
@@ -65,13 +66,14 @@ def test_every_shipped_task_names_its_references_and_builds_its_envs(name):
 
 @pytest.mark.slow
 def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
-    """With the options beyond the paper for chains (inertia-shaped noise, a learned energy factor) switched on; the
-    same run then goes through benchmarks/refit_diagnosis.py (its buffer refitted fresh and warm, each model scored
-    on the run's validation references with its gains)."""
+    """With the options beyond the paper for chains (inertia-shaped noise, a learned energy factor, the multilinear
+    potential basis) switched on; the same run then goes through benchmarks/refit_diagnosis.py (its buffer refitted
+    fresh and warm, each model scored on the run's validation references with its gains)."""
     result = run_in_process(tmp_path, "+env=planar", "env.n_links=3", "collector.total_frames=1500", "collector.iterations=2",
                             "algo.updates_per_iteration=20", "env.test_trajectories=[fast_sine]",
                             "algo.noise_shape=inertia", "algo.model.learn_energy_scale=true",
-                            "algo.ablations=[oracle]", "algo.fit_tolerance=null",  # the fit is not under test here
+                            "algo.model.potential_basis=multilinear", "algo.ablations=[oracle]",
+                            "algo.fit_tolerance=null",  # the fit is not under test here
                             "logger=none", "plot=false", "progress=false")
     assert result["env"] == "planar" and len(result["gains"]["Lambda"]) == 3
     assert result["samples"] == result["identification_steps"] + result["collected"] + result["validation_steps"] <= 1500
@@ -80,6 +82,10 @@ def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
     assert "log_energy_gain" in trainer["model"]
     selected = torch.load(tmp_path / "checkpoint.pt", weights_only=False)["model_state"]["log_energy_gain"]
     assert result["energy_unit"] == pytest.approx(result["scales"]["inertia_scale"] * float(selected.exp()), rel=1e-5)
+    # the basis's 27 weights trained (zero at first) and travel with the checkpoint, which rebuilds the same model
+    kept_model, kept_state = load_controller(tmp_path / "checkpoint.pt")
+    assert kept_state["model_kwargs"]["potential_basis"] == "multilinear"
+    assert kept_model.model.potential_weights.shape == (27,) and kept_model.model.potential_weights.abs().sum() > 0
     assert result["noise_sigma_init"] == pytest.approx(trainer["noise"]["sigma_init"].tolist())
     # the noise is one acceleration for every joint, re-derived from the model (not 15 % of the 46 N m limits)
     sigma = trainer["noise"]["sigma_init"]

@@ -68,6 +68,13 @@ class DeLaN(LagrangianSystem):
             outputs of ~150, which Adam reaches slowly; in the typical force's unit (~10 N m) it is ~3. Offline,
             on inertia-shaped data, that took the held-out torque error from 11 % to 0.6 % on 3 links and from 47 %
             to 1.2 % on 5 (section ``chain-fit`` of docs/results.md).
+        potential_basis: beyond the paper, ``None`` (the potential is the network alone, eq. 9) or
+            ``"multilinear"``: :math:`\hat P_{net}(q) + w^\top \phi(q)` with :math:`\phi(q) = \bigotimes_i (1, \cos q_i,
+            \sin q_i)` over the angles (:math:`(1, q_i)` over the linear coordinates) and :math:`w` learned, zero at
+            first. The centre of mass of every link of a serial chain of revolute joints is multilinear in the
+            :math:`(\cos q_i, \sin q_i)`, so its gravity potential lies in this span exactly, whatever the chain's
+            masses and geometry: a structural prior like the periodicity of ``angular``, no plant's parameters. The
+            basis has :math:`3^{n_a} 2^{n_l}` functions (2,187 at ``n = 7``).
         inertia_prior: beyond the paper, a constant mass matrix ``[n, n]`` (positive definite, in the plant's units)
             that :math:`\hat D` starts from: a constant offset on the raw factor outputs, chosen so that outputs of
             zero give :math:`\hat R \hat R^\top + \epsilon I = M / s`. The networks then learn how :math:`\hat D(q)`
@@ -99,6 +106,7 @@ class DeLaN(LagrangianSystem):
         learn_energy_scale: bool = False,
         potential_scale: float | None = None,
         inertia_prior: Sequence[Sequence[float]] | torch.Tensor | None = None,
+        potential_basis: str | None = None,
     ) -> None:
         super().__init__()
         if n_dof < 1:
@@ -139,6 +147,11 @@ class DeLaN(LagrangianSystem):
         n_tril = n_dof * (n_dof + 1) // 2
         self.mass_net = self._mlp(n_features, n_tril)
         self.potential_net = self._mlp(n_features, 1)
+        if potential_basis not in (None, "multilinear"):
+            raise ValueError(f"DeLaN: unknown potential_basis {potential_basis!r}, expected None or 'multilinear'.")
+        self.potential_basis = potential_basis
+        if potential_basis is not None:
+            self.potential_weights = nn.Parameter(torch.zeros(3 ** int(sum(angular)) * 2 ** (n_dof - int(sum(angular)))))
         # Scatter matrix from the packed lower triangle to the flattened n x n factor, diagonal entries first.
         rows, cols = torch.tril_indices(n_dof, n_dof)
         order = torch.cat([torch.nonzero(rows == cols).flatten(), torch.nonzero(rows != cols).flatten()])
@@ -154,6 +167,53 @@ class DeLaN(LagrangianSystem):
     def _mlp(self, n_in: int, n_out: int) -> nn.ModuleList:
         sizes = (n_in, *self.hidden_sizes, n_out)
         return nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
+
+    def _basis(self, q: torch.Tensor, with_gradient: bool):
+        r"""``potential_basis``'s :math:`w^\top \phi(q)` (``[*B]``) and, optionally, its gradient in ``q``
+        (``[*B, n]``); ``(0, 0)`` without a basis.
+
+        :math:`w^\top \phi = W \times_1 f_1 \cdots \times_n f_n` with :math:`W` the weights as an ``n``-way tensor
+        and :math:`f_k` coordinate ``k``'s factor, so nothing of :math:`\phi`'s size is formed per sample: a sweep
+        from the left contracts :math:`W` factor by factor (``A_k``), one from the right forms the trailing products
+        (``R_k``), and :math:`\partial_{q_k}` is ``A_{k-1}`` contracted with :math:`f_k'` and ``R_k`` (about
+        3.5 :math:`|\phi|` multiply-adds per sample in all, where forming each coordinate's derivative row costs
+        :math:`n |\phi|`).
+        """
+        if self.potential_basis is None:
+            zero = q.new_zeros(q.shape[:-1])
+            return zero, (q.new_zeros(q.shape) if with_gradient else None)
+        batch = q.shape[:-1]
+        q = q.reshape(-1, self.n_dof)
+        factors, slopes = [], []
+        for k in range(self.n_dof):
+            qk = q[:, k:k + 1]
+            if bool(self.angular[k]):
+                c, s = torch.cos(qk), torch.sin(qk)
+                factors.append(torch.cat([torch.ones_like(qk), c, s], -1))
+                slopes.append(torch.cat([torch.zeros_like(qk), -s, c], -1))
+            else:
+                factors.append(torch.cat([torch.ones_like(qk), qk], -1))
+                slopes.append(torch.cat([torch.zeros_like(qk), torch.ones_like(qk)], -1))
+        sizes = [f.shape[-1] for f in factors]
+        w = self.potential_weights.to(q.dtype)
+        lefts = [w.view(sizes[0], -1)]  # A_0 = W, its first axis apart; then A_k: [N, rest], rest = the axes after k
+        contracted = factors[0] @ lefts[0]
+        lefts.append(contracted)
+        for k in range(1, self.n_dof):
+            contracted = (factors[k].unsqueeze(-1) * contracted.view(-1, sizes[k], contracted.shape[-1] // sizes[k])).sum(1)
+            lefts.append(contracted)
+        value = contracted.squeeze(-1).reshape(batch)
+        if not with_gradient:
+            return value, None
+        rights = [q.new_ones(q.shape[0], 1)]  # R_n = 1, then R_{k} = f_{k+1} (x) R_{k+1}
+        for k in range(self.n_dof - 1, 0, -1):
+            rights.append((factors[k].unsqueeze(-1) * rights[-1].unsqueeze(-2)).flatten(-2))
+        rights.reverse()  # rights[k] = R_{k+1}: the product of the factors after coordinate k
+        grads = [(slopes[0] * (rights[0] @ lefts[0].T)).sum(-1)]  # k = 0: W has no batch axis yet, one matmul
+        for k in range(1, self.n_dof):
+            A = lefts[k].view(-1, sizes[k], rights[k].shape[-1])  # W contracted with the factors before k
+            grads.append((slopes[k] * (A * rights[k].unsqueeze(-2)).sum(-1)).sum(-1))
+        return value, torch.stack(grads, -1).reshape(*batch, self.n_dof)
 
     # ------------------------------------------------------------- networks
     def _features(self, q: torch.Tensor, with_jacobian: bool):
@@ -306,7 +366,7 @@ class DeLaN(LagrangianSystem):
     def potential(self, q: torch.Tensor) -> torch.Tensor:
         r"""Potential energy :math:`\hat P_\xi(q)`, ``[*B]``."""
         out = self._run(self.potential_net, self._features(q, False)[0], None)[0].squeeze(-1)
-        return self.scale() * self._ratio * out
+        return self.scale() * self._ratio * (out + self._basis(q, False)[0])
 
     def lagrangian(self, q: torch.Tensor, qdot: torch.Tensor) -> torch.Tensor:
         r""":math:`\hat L = \tfrac12 \dot q^\top \hat D(q) \dot q - \hat P(q)` (eq. 9), ``[*B]``.
@@ -318,7 +378,7 @@ class DeLaN(LagrangianSystem):
         x, _ = self._features(q, False)
         R, _, _ = self._factor(x, None)
         v = (qdot.unsqueeze(-2) @ R).squeeze(-2)  # (R^T qdot)^T
-        potential = self._run(self.potential_net, x, None)[0].squeeze(-1)
+        potential = self._run(self.potential_net, x, None)[0].squeeze(-1) + self._basis(q, False)[0]
         kinetic = 0.5 * (v.square().sum(-1) + self.epsilon * qdot.square().sum(-1))
         return self.scale() * (kinetic - self._ratio * potential)
 
@@ -342,7 +402,7 @@ class DeLaN(LagrangianSystem):
         M = (dD @ qdot.unsqueeze(-1)).squeeze(-1).movedim(0, -2)  # M[..., a, c] = (dD_a qdot)_c
         C = 0.5 * (D_dot + M.transpose(-1, -2) - M)
         _, jP = self._run(self.potential_net, x, jx, value=False)
-        return D, C, (scale * self._ratio) * jP.squeeze(-1).movedim(0, -1)
+        return D, C, (scale * self._ratio) * (jP.squeeze(-1).movedim(0, -1) + self._basis(q, True)[1])
 
     def inverse_dynamics(self, q, qdot, qddot, method: str = "structured") -> torch.Tensor:
         r"""The generalised force :math:`\hat u` that produces ``qddot`` at ``(q, qdot)`` (eq. 11).
@@ -391,6 +451,8 @@ class DeLaN(LagrangianSystem):
         n_a = qa.shape[-1]
         g_a = g_x[..., :n_a] * ca - g_x[..., n_a:2 * n_a] * sa
         grad_q = g_a @ self._select_angular.to(q.dtype).T + g_x[..., 2 * n_a:] @ self._select_linear.to(q.dtype).T
+        if self.potential_basis is not None:
+            grad_q = grad_q - self._ratio.to(q.dtype) * self._basis(q, True)[1]
         inertial = (R @ (Rt @ qddot.unsqueeze(-1))).squeeze(-1) + self.epsilon * qddot
         coriolis = (R_dot @ v + R @ (R_dot.transpose(-1, -2) @ qdot_c)).squeeze(-1)
         return self.scale() * (inertial + coriolis - grad_q)
