@@ -10,7 +10,8 @@ from llearn_torchrl.models import DeLaN
                         (3, True, "tanh", {"energy_scale": 0.3, "learn_energy_scale": True}),
                         (3, [True, True, False], "tanh", {"energy_scale": 0.3, "potential_scale": 20.0,
                                                           "learn_energy_scale": True}),
-                        (3, [True, False, True], "tanh", {"potential_scale": 5.0, "potential_basis": "multilinear"})],
+                        (3, [True, False, True], "tanh", {"potential_scale": 5.0, "potential_basis": "multilinear",
+                                                          "basis_scale": "fan_in"})],
                 ids=["arm-like", "mixed-scaled", "learned-scale", "potential-unit", "multilinear-basis"])
 def model(request):
     n, angular, activation, kwargs = request.param
@@ -154,6 +155,14 @@ def test_multilinear_basis_holds_a_chains_gravity_exactly():
         torch.testing.assert_close(model.gravity(q_new), arm.gravity(q_new), atol=1e-9, rtol=1e-9)
     with pytest.raises(ValueError, match="potential_basis"):
         DeLaN(2, potential_basis="fourier")
+    with pytest.raises(ValueError, match="basis_scale"):
+        DeLaN(2, potential_basis="multilinear", basis_scale="wide")
+    # fan_in: the same function at 1/sqrt(27) of the weights' scale
+    scaled = DeLaN(3, hidden_sizes=(8,), potential_basis="multilinear", basis_scale="fan_in").double()
+    scaled.load_state_dict(model.state_dict())
+    with torch.no_grad():
+        scaled.potential_weights.mul_(27 ** 0.5)
+        torch.testing.assert_close(scaled.gravity(q_new), model.gravity(q_new))
 
 
 def test_constructor_errors():

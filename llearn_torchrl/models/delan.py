@@ -75,6 +75,9 @@ class DeLaN(LagrangianSystem):
             :math:`(\cos q_i, \sin q_i)`, so its gravity potential lies in this span exactly, whatever the chain's
             masses and geometry: a structural prior like the periodicity of ``angular``, no plant's parameters. The
             basis has :math:`3^{n_a} 2^{n_l}` functions (2,187 at ``n = 7``).
+        basis_scale: the factor on :math:`w^\top \phi`: a number, or ``"fan_in"`` for :math:`1/\sqrt{|\phi|}`, which
+            keeps an optimiser step on all of :math:`w` (Adam moves each weight by about its learning rate) from
+            moving the potential more as the basis grows.
         inertia_prior: beyond the paper, a constant mass matrix ``[n, n]`` (positive definite, in the plant's units)
             that :math:`\hat D` starts from: a constant offset on the raw factor outputs, chosen so that outputs of
             zero give :math:`\hat R \hat R^\top + \epsilon I = M / s`. The networks then learn how :math:`\hat D(q)`
@@ -107,6 +110,7 @@ class DeLaN(LagrangianSystem):
         potential_scale: float | None = None,
         inertia_prior: Sequence[Sequence[float]] | torch.Tensor | None = None,
         potential_basis: str | None = None,
+        basis_scale: float | str = 1.0,
     ) -> None:
         super().__init__()
         if n_dof < 1:
@@ -152,6 +156,13 @@ class DeLaN(LagrangianSystem):
         self.potential_basis = potential_basis
         if potential_basis is not None:
             self.potential_weights = nn.Parameter(torch.zeros(3 ** int(sum(angular)) * 2 ** (n_dof - int(sum(angular)))))
+        if basis_scale == "fan_in":
+            self._basis_factor = 1.0 / (self.potential_weights.numel() ** 0.5 if potential_basis is not None else 1.0)
+        elif isinstance(basis_scale, str) or not float(basis_scale) > 0:
+            raise ValueError(f"DeLaN: basis_scale must be a positive number or 'fan_in', got {basis_scale!r}.")
+        else:
+            self._basis_factor = float(basis_scale)
+        self.basis_scale = basis_scale
         # Scatter matrix from the packed lower triangle to the flattened n x n factor, diagonal entries first.
         rows, cols = torch.tril_indices(n_dof, n_dof)
         order = torch.cat([torch.nonzero(rows == cols).flatten(), torch.nonzero(rows != cols).flatten()])
@@ -195,7 +206,7 @@ class DeLaN(LagrangianSystem):
                 factors.append(torch.cat([torch.ones_like(qk), qk], -1))
                 slopes.append(torch.cat([torch.zeros_like(qk), torch.ones_like(qk)], -1))
         sizes = [f.shape[-1] for f in factors]
-        w = self.potential_weights.to(q.dtype)
+        w = self.potential_weights.to(q.dtype) * self._basis_factor
         lefts = [w.view(sizes[0], -1)]  # A_0 = W, its first axis apart; then A_k: [N, rest], rest = the axes after k
         contracted = factors[0] @ lefts[0]
         lefts.append(contracted)
