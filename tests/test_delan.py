@@ -149,7 +149,8 @@ def test_multilinear_basis_holds_a_chains_gravity_exactly():
             model.potential_weights.zero_()
             model.potential_weights[k] = 1.0
             columns.append(model.gravity(q).reshape(-1))
-        w = torch.linalg.lstsq(torch.stack(columns, -1), arm.gravity(q).reshape(-1, 1)).solution.squeeze(-1)
+        # gelsd (SVD): the constant function has no gradient, a zero column that the default driver can misjudge
+        w = torch.linalg.lstsq(torch.stack(columns, -1), arm.gravity(q).reshape(-1, 1), driver="gelsd").solution.squeeze(-1)
         model.potential_weights.copy_(w)
         q_new = torch.rand(50, 3, dtype=torch.float64) * 4 - 2
         torch.testing.assert_close(model.gravity(q_new), arm.gravity(q_new), atol=1e-9, rtol=1e-9)
