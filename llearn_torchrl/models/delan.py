@@ -154,15 +154,12 @@ class DeLaN(LagrangianSystem):
         if potential_basis not in (None, "multilinear"):
             raise ValueError(f"DeLaN: unknown potential_basis {potential_basis!r}, expected None or 'multilinear'.")
         self.potential_basis = potential_basis
+        n_basis = 3 ** int(sum(angular)) * 2 ** (n_dof - int(sum(angular)))
         if potential_basis is not None:
-            self.potential_weights = nn.Parameter(torch.zeros(3 ** int(sum(angular)) * 2 ** (n_dof - int(sum(angular)))))
-        if basis_scale == "fan_in":
-            self._basis_factor = 1.0 / (self.potential_weights.numel() ** 0.5 if potential_basis is not None else 1.0)
-        elif isinstance(basis_scale, str) or not float(basis_scale) > 0:
+            self.potential_weights = nn.Parameter(torch.zeros(n_basis))
+        if basis_scale != "fan_in" and (isinstance(basis_scale, str) or not float(basis_scale) > 0):
             raise ValueError(f"DeLaN: basis_scale must be a positive number or 'fan_in', got {basis_scale!r}.")
-        else:
-            self._basis_factor = float(basis_scale)
-        self.basis_scale = basis_scale
+        self._basis_factor = n_basis ** -0.5 if basis_scale == "fan_in" else float(basis_scale)
         # Scatter matrix from the packed lower triangle to the flattened n x n factor, diagonal entries first.
         rows, cols = torch.tril_indices(n_dof, n_dof)
         order = torch.cat([torch.nonzero(rows == cols).flatten(), torch.nonzero(rows != cols).flatten()])
@@ -181,7 +178,7 @@ class DeLaN(LagrangianSystem):
 
     def _basis(self, q: torch.Tensor, with_gradient: bool):
         r"""``potential_basis``'s :math:`w^\top \phi(q)` (``[*B]``) and, optionally, its gradient in ``q``
-        (``[*B, n]``); ``(0, 0)`` without a basis.
+        (``[*B, n]``); only called with a basis, so the default model's hot paths pay nothing for it.
 
         :math:`w^\top \phi = W \times_1 f_1 \cdots \times_n f_n` with :math:`W` the weights as an ``n``-way tensor
         and :math:`f_k` coordinate ``k``'s factor, so nothing of :math:`\phi`'s size is formed per sample: a sweep
@@ -190,9 +187,6 @@ class DeLaN(LagrangianSystem):
         3.5 :math:`|\phi|` multiply-adds per sample in all, where forming each coordinate's derivative row costs
         :math:`n |\phi|`).
         """
-        if self.potential_basis is None:
-            zero = q.new_zeros(q.shape[:-1])
-            return zero, (q.new_zeros(q.shape) if with_gradient else None)
         batch = q.shape[:-1]
         q = q.reshape(-1, self.n_dof)
         factors, slopes = [], []
@@ -377,7 +371,9 @@ class DeLaN(LagrangianSystem):
     def potential(self, q: torch.Tensor) -> torch.Tensor:
         r"""Potential energy :math:`\hat P_\xi(q)`, ``[*B]``."""
         out = self._run(self.potential_net, self._features(q, False)[0], None)[0].squeeze(-1)
-        return self.scale() * self._ratio * (out + self._basis(q, False)[0])
+        if self.potential_basis is not None:
+            out = out + self._basis(q, False)[0]
+        return self.scale() * self._ratio * out
 
     def lagrangian(self, q: torch.Tensor, qdot: torch.Tensor) -> torch.Tensor:
         r""":math:`\hat L = \tfrac12 \dot q^\top \hat D(q) \dot q - \hat P(q)` (eq. 9), ``[*B]``.
@@ -389,7 +385,9 @@ class DeLaN(LagrangianSystem):
         x, _ = self._features(q, False)
         R, _, _ = self._factor(x, None)
         v = (qdot.unsqueeze(-2) @ R).squeeze(-2)  # (R^T qdot)^T
-        potential = self._run(self.potential_net, x, None)[0].squeeze(-1) + self._basis(q, False)[0]
+        potential = self._run(self.potential_net, x, None)[0].squeeze(-1)
+        if self.potential_basis is not None:
+            potential = potential + self._basis(q, False)[0]
         kinetic = 0.5 * (v.square().sum(-1) + self.epsilon * qdot.square().sum(-1))
         return self.scale() * (kinetic - self._ratio * potential)
 
@@ -413,7 +411,10 @@ class DeLaN(LagrangianSystem):
         M = (dD @ qdot.unsqueeze(-1)).squeeze(-1).movedim(0, -2)  # M[..., a, c] = (dD_a qdot)_c
         C = 0.5 * (D_dot + M.transpose(-1, -2) - M)
         _, jP = self._run(self.potential_net, x, jx, value=False)
-        return D, C, (scale * self._ratio) * (jP.squeeze(-1).movedim(0, -1) + self._basis(q, True)[1])
+        G = jP.squeeze(-1).movedim(0, -1)
+        if self.potential_basis is not None:
+            G = G + self._basis(q, True)[1]
+        return D, C, (scale * self._ratio) * G
 
     def inverse_dynamics(self, q, qdot, qddot, method: str = "structured") -> torch.Tensor:
         r"""The generalised force :math:`\hat u` that produces ``qddot`` at ``(q, qdot)`` (eq. 11).
