@@ -28,10 +28,10 @@ from llearn_torchrl.models import DeLaN, ModelFree
 from llearn_torchrl.modules import LyapunovController
 
 
-def fresh_splines(n: int, seeds: list[int]) -> dict:
+def fresh_splines(n: int, seeds: list[int], duration: float = 15.0) -> dict:
     """Splines drawn like the suite's ``spline`` about the hanging pose (``joint_reference``), one per seed."""
     task = PlanarArmTask(n)
-    return {f"spline_{s}": task.reference("spline", spline_seed=s) for s in seeds}
+    return {f"spline_{s}": task.reference("spline", spline_seed=s, spline_duration=duration) for s in seeds}
 
 
 def score(controller: LyapunovController, references: dict, plant: dict, n: int) -> dict[str, float]:
@@ -45,6 +45,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[101, 102, 103, 104, 105])
     parser.add_argument("--masses", type=float, default=1.0, help="the runs' env.kwargs.masses")
     parser.add_argument("--lengths", type=float, default=0.7, help="the runs' env.kwargs.lengths")
+    parser.add_argument("--duration", type=float, default=15.0, help="each spline's length (s), the suite's 15")
     parser.add_argument("--write", action="store_true", help="write the table to docs/results.md")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -53,7 +54,7 @@ def main() -> None:
     for run in args.runs:
         learned, state = load_controller(run / "checkpoint.pt", env="planar")
         n = learned.model.n_dof
-        references = fresh_splines(n, args.seeds)
+        references = fresh_splines(n, args.seeds, args.duration)
         gains = learned.gains()
         # the ablations under the run's own gains: no model (D = C = G = 0), and a DeLaN of the run's architecture
         # and energy scale as initialised (seeded by its training seed; the run's own initial weights are not saved)

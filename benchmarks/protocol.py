@@ -98,15 +98,29 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--extra", nargs="*", default=[], help="extra Hydra overrides for every run")
+    parser.add_argument("--runs-dir", type=Path, default=None,
+                        help="keep the runs here and reuse finished ones (eval.json present): several processes "
+                             "with disjoint --seeds can fill it, then one call with every seed writes the table")
+    parser.add_argument("--no-table", action="store_true", help="run the seeds, write nothing (with --runs-dir)")
     args = parser.parse_args()
     extra = list(args.extra)
     if args.quick:
         args.seeds = [0]
         extra += ["collector.total_frames=2000", "collector.iterations=2", "algo.updates_per_iteration=20"]
-    tmp = Path(tempfile.mkdtemp(prefix=f"protocol-{args.env}-"))
+    if args.no_table and args.runs_dir is None:
+        parser.error("--no-table keeps nothing without --runs-dir")
+    tmp = args.runs_dir / args.env if args.runs_dir else Path(tempfile.mkdtemp(prefix=f"protocol-{args.env}-"))
     env_args = ENV_ARGS.get(args.env, [f"+env={args.env}"])
-    runs = [run_training([*env_args, f"seed={s}", "logger=none", "progress=false", "plot=false", *extra],
-                         tmp / f"seed{s}") for s in args.seeds]
+
+    def run(seed: int) -> dict:
+        out = tmp / f"seed{seed}"
+        if args.runs_dir is not None and (out / "eval.json").exists():
+            return json.loads((out / "eval.json").read_text())
+        return run_training([*env_args, f"seed={seed}", "logger=none", "progress=false", "plot=false", *extra], out)
+
+    runs = [run(s) for s in args.seeds]
+    if args.no_table:
+        return
     stability = [json.loads((tmp / f"seed{s}" / "stability.json").read_text()) for s in args.seeds]
     refs = runs[0]["test_trajectories"]
     table = {row: {ref: {m: [(r["test"] if row == "llearn" else r["ablations"][row])[ref][m] for r in runs]

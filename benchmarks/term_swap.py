@@ -71,14 +71,16 @@ def _force_error(controller, data, trainer: dict, batches: int = 20, batch_size:
     return sum(errors) / batches
 
 
-def diagnose(run: Path, seeds: list[int], refits: list[tuple[float, int]], swaps=SWAPS) -> list[dict]:
+def diagnose(run: Path, seeds: list[int], refits: list[tuple[float, int]], swaps=SWAPS,
+             spline_duration: float = 15.0) -> list[dict]:
     state = torch.load(run / "state.pt", weights_only=False, map_location="cpu")
     trainer, config = state["trainer"], state["config"]
     env_cfg = config["env"]
     task = make_task(env_cfg["name"], {k: v for k, v in env_cfg["task"].items() if k != "_target_"})
     kept, _ = load_controller(run / "checkpoint.pt")
-    references = {f"spline_{s}": task.reference("spline", spline_seed=s) for s in seeds}
-    times = torch.arange(0.0, 15.0, kept.control_dt, dtype=torch.float64).unsqueeze(-1)
+    references = {f"spline_{s}": task.reference("spline", spline_seed=s, spline_duration=spline_duration)
+                  for s in seeds}
+    times = torch.arange(0.0, spline_duration, kept.control_dt, dtype=torch.float64).unsqueeze(-1)
     positions = torch.cat([ref(times)[0].reshape(-1, kept.model.n_dof) for ref in references.values()])
     true = task.true_model()
     gains = kept.gains()
@@ -136,6 +138,7 @@ def main() -> None:
                         help="also refit the kept model warm on its buffer at this rate and update count")
     parser.add_argument("--swaps", nargs="*", default=[t for t in SWAPS if t], choices=[t for t in SWAPS if t],
                         help="the hybrid rows beside the learned model's (the true model's terms in each)")
+    parser.add_argument("--duration", type=float, default=15.0, help="each spline's length (s), the suite's 15")
     parser.add_argument("--write", action="store_true", help="write the table to docs/results.md")
     parser.add_argument("--section", default="term-swap", help="the section --write fills")
     args = parser.parse_args()
@@ -147,7 +150,8 @@ def main() -> None:
             refits.append((float(lr), int(updates)))
         except ValueError:
             parser.error(f"--refit: expected LR:UPDATES such as 0.001:12000, got {spec!r}")
-    rows = [row for run in args.runs for row in diagnose(run, args.seeds, refits, swaps=("", *args.swaps))]
+    rows = [row for run in args.runs for row in diagnose(run, args.seeds, refits, swaps=("", *args.swaps),
+                                                          spline_duration=args.duration)]
     text = render(rows, args.seeds)
     print(text)
     if args.write:

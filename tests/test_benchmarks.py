@@ -192,6 +192,27 @@ def test_peer_tables_find_the_steps_to_the_oracle_from_a_cache(tmp_path, monkeyp
     assert "L-Learning at T = 10000: the 3 runs of `python benchmarks/protocol.py --env arm2dof` (today)" in page
 
 
+def test_the_protocol_script_reuses_the_finished_runs_of_its_runs_dir(tmp_path, monkeypatch):
+    """--runs-dir: a seed whose eval.json is there is read, not rerun; only the missing seed trains."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import protocol
+
+    trained = []
+
+    def fake_run(overrides, out_dir):
+        trained.append(overrides)
+        return {"seed": int(overrides[1].split("=")[1])}
+
+    monkeypatch.setattr(protocol, "run_training", fake_run)
+    (tmp_path / "arm2dof" / "seed0").mkdir(parents=True)
+    (tmp_path / "arm2dof" / "seed0" / "eval.json").write_text(json.dumps({"seed": 0}))
+    _script(monkeypatch, "protocol", "--env", "arm2dof", "--seeds", "0", "1", "--runs-dir", str(tmp_path),
+            "--no-table")
+    assert [o[:2] for o in trained] == [["+env=arm2dof", "seed=1"]]
+    with pytest.raises(SystemExit):  # --no-table alone would run and keep nothing
+        _script(monkeypatch, "protocol", "--env", "arm2dof", "--no-table")
+
+
 def test_the_protocol_table_reports_validation_runaways_after_the_first_iteration(monkeypatch):
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
     import protocol
@@ -257,7 +278,7 @@ def test_fresh_splines_scores_a_saved_planar_controller_against_the_same_gains_o
     state = controller_state(LyapunovController(model, **kwargs), env="planar", trajectory="spline", algo="llearn",
                              model_kwargs={"hidden_sizes": [8]}, controller_kwargs=kwargs)
     save_atomic(state, tmp_path / "checkpoint.pt")
-    _script(monkeypatch, "fresh_splines", str(tmp_path), "--seeds", "7", "8")
+    _script(monkeypatch, "fresh_splines", str(tmp_path), "--seeds", "7", "8", "--duration", "8")
     line = capsys.readouterr().out.strip().splitlines()[-1]
     ratios = re.search(r"\['spline_7', 'spline_8'\]: \[([^\]]*)\], geometric mean", line).group(1).split(",")
     assert len(ratios) == 2 and all(float(r) > 1 for r in ratios)  # an untrained model tracks worse than the plant's

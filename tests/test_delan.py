@@ -166,6 +166,24 @@ def test_multilinear_basis_holds_a_chains_gravity_exactly():
         torch.testing.assert_close(scaled.gravity(q_new), model.gravity(q_new))
 
 
+def test_auto_basis_is_built_up_to_its_size_limit():
+    # 3^5 = 243 functions: built at the default limit; 3^4 * 2 = 162 (one linear joint) too; 3^7 = 2187 is not
+    assert DeLaN(5, hidden_sizes=(8,), potential_basis="auto").potential_basis == "multilinear"
+    assert DeLaN(5, hidden_sizes=(8,), angular=[True] * 4 + [False], potential_basis="auto",
+                 basis_max_functions=162).potential_weights.numel() == 162
+    large = DeLaN(7, hidden_sizes=(8,), potential_basis="auto")
+    assert large.potential_basis is None and not hasattr(large, "potential_weights")
+    assert DeLaN(3, hidden_sizes=(8,), potential_basis="auto", basis_max_functions=26).potential_basis is None
+    # the resolved model is the one an explicit choice builds: same parameters, same forward pass
+    torch.manual_seed(0)
+    auto = DeLaN(3, hidden_sizes=(8,), potential_basis="auto")
+    torch.manual_seed(0)
+    explicit = DeLaN(3, hidden_sizes=(8,), potential_basis="multilinear")
+    assert auto.state_dict().keys() == explicit.state_dict().keys()
+    with pytest.raises(ValueError, match="basis_max_functions"):
+        DeLaN(3, potential_basis="auto", basis_max_functions=0)
+
+
 def test_constructor_errors():
     with pytest.raises(ValueError, match="activation"):
         DeLaN(2, activation="relu")

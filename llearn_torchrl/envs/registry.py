@@ -84,13 +84,14 @@ JOINT_PROTOCOL = {"train": "random_mix", "validation": ["validation_sine", "vali
 
 
 def joint_reference(name: str, nominal, *, amplitude: float, offset: float, frequency=(0.3, 3.0), batch_size=(),
-                    duration: float = 20.0, spline_seed: int = 11) -> Trajectory:
+                    duration: float = 20.0, spline_seed: int = 11, spline_duration: float = 15.0) -> Trajectory:
     """The n-joint references of the split protocol, about ``nominal`` (``n`` rad), scaled by ``amplitude``.
 
     * ``sine``: joint ``i`` follows ``amplitude * sin(w_i t)``, ``w_i`` = 1.0, 1.3, 1.6, ... rad/s (blended in from rest).
     * ``chirp``: ``0.8 * amplitude``, a sweep from 0.3 to 3 rad/s.
     * ``spline``: 8 random waypoints within ``nominal +- (offset + amplitude / 2)`` (seed ``spline_seed``, 11 for
-      the suite's; another seed draws a fresh spline the same way, as the held-out diagnoses do), 15 s.
+      the suite's; another seed draws a fresh spline the same way, as the held-out diagnoses do), ``spline_duration``
+      (15 s in the suite).
     * ``lissajous``: ``amplitude`` at incommensurate 1.3-2.6 rad/s, phases spread.
     * ``fast_sine``: ``0.6 * amplitude`` at 2 to 3 rad/s, 10 s.
     * ``random_sine``: a training family, 5 s members of three sines per joint within ``frequency``, excursions
@@ -117,8 +118,9 @@ def joint_reference(name: str, nominal, *, amplitude: float, offset: float, freq
         return ramp(ChirpTrajectory(0.8 * amplitude, 0.3, 3.0, duration, n_dof=n, offset=nominal.tolist()))
     if name == "spline":
         half = offset + amplitude / 2
-        return random_spline((nominal - half).tolist(), (nominal + half).tolist(), waypoints=8, duration=15.0, hold=2.0,
-                             start=nominal.tolist(), generator=torch.Generator().manual_seed(int(spline_seed)))
+        return random_spline((nominal - half).tolist(), (nominal + half).tolist(), waypoints=8,
+                             duration=spline_duration, hold=2.0, start=nominal.tolist(),
+                             generator=torch.Generator().manual_seed(int(spline_seed)))
     if name == "lissajous":
         frequency_i = (1.3 + 1.3 * steps / max(n - 1, 1)).unsqueeze(-1)
         phase = (math.pi * steps / n).unsqueeze(-1)

@@ -74,7 +74,12 @@ class DeLaN(LagrangianSystem):
             first. The centre of mass of every link of a serial chain of revolute joints is multilinear in the
             :math:`(\cos q_i, \sin q_i)`, so its gravity potential lies in this span exactly, whatever the chain's
             masses and geometry: a structural prior like the periodicity of ``angular``, no plant's parameters. The
-            basis has :math:`3^{n_a} 2^{n_l}` functions (2,187 at ``n = 7``).
+            basis has :math:`3^{n_a} 2^{n_l}` functions (2,187 at ``n = 7``). ``"auto"``: ``"multilinear"`` where the
+            basis has at most ``basis_max_functions`` functions, ``None`` above. On the 7-DOF iiwa the full basis's
+            2,187 weights, each moved by about the learning rate per Adam step, wrecked the first rounds' models
+            (validation 2.6-5.1x worse on three seeds, section ``potential-basis-selection`` of docs/results.md),
+            where 243 (the 5-link arm) did not.
+        basis_max_functions: the largest basis ``"auto"`` builds.
         basis_scale: the factor on :math:`w^\top \phi`: a number, or ``"fan_in"`` for :math:`1/\sqrt{|\phi|}`, which
             keeps an optimiser step on all of :math:`w` (Adam moves each weight by about its learning rate) from
             moving the potential more as the basis grows.
@@ -111,6 +116,7 @@ class DeLaN(LagrangianSystem):
         inertia_prior: Sequence[Sequence[float]] | torch.Tensor | None = None,
         potential_basis: str | None = None,
         basis_scale: float | str = 1.0,
+        basis_max_functions: int = 243,
     ) -> None:
         super().__init__()
         if n_dof < 1:
@@ -151,10 +157,15 @@ class DeLaN(LagrangianSystem):
         n_tril = n_dof * (n_dof + 1) // 2
         self.mass_net = self._mlp(n_features, n_tril)
         self.potential_net = self._mlp(n_features, 1)
-        if potential_basis not in (None, "multilinear"):
-            raise ValueError(f"DeLaN: unknown potential_basis {potential_basis!r}, expected None or 'multilinear'.")
-        self.potential_basis = potential_basis
+        if potential_basis not in (None, "multilinear", "auto"):
+            raise ValueError(
+                f"DeLaN: unknown potential_basis {potential_basis!r}, expected None, 'multilinear' or 'auto'.")
         n_basis = 3 ** int(sum(angular)) * 2 ** (n_dof - int(sum(angular)))
+        if potential_basis == "auto":
+            if int(basis_max_functions) < 1:
+                raise ValueError(f"DeLaN: basis_max_functions must be >= 1, got {basis_max_functions}.")
+            potential_basis = "multilinear" if n_basis <= int(basis_max_functions) else None
+        self.potential_basis = potential_basis  # resolved: None or "multilinear"
         if potential_basis is not None:
             self.potential_weights = nn.Parameter(torch.zeros(n_basis))
         if basis_scale != "fan_in" and (isinstance(basis_scale, str) or not float(basis_scale) > 0):

@@ -8,6 +8,8 @@ model:                   # DeLaN, eq. (9)
   diagonal_min: 0.1      # lower bound of R's diagonal: keeps D away from the R -> 0 saddle of R R^T
   learn_energy_scale: false  # learn a factor on the identified energy unit (DeLaN's docstring)
   potential_basis: null  # null (eq. 9's network) | multilinear (plus w^T (x)_i (1, cos q_i, sin q_i): DeLaN's docstring)
+                         # | auto (multilinear up to basis_max_functions functions, null above)
+  basis_max_functions: 243  # the largest basis that auto builds (3^5: a 5-link arm)
   basis_scale: 1.0       # the factor on the basis's w^T phi: a number | fan_in (1 / sqrt(number of basis functions))
 loss:                    # DeLaNLoss, eq. (12)
   method: structured     # structured (forward-mode torch.func Jacobians, Christoffel symbols) | hessian (eq. 11
