@@ -147,6 +147,8 @@ class DeLaN(LagrangianSystem):
         self.n_dof, self.epsilon, self.activation = n_dof, float(epsilon), activation
         self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
         self.register_buffer("angular", torch.tensor(angular))
+        # a Python copy for branching: torch.export cannot guard on a buffer's value (the deployable step's export)
+        self._angular_flags = tuple(angular)
         idx = torch.arange(n_dof)
         self.register_buffer("_angular_idx", idx[self.angular], persistent=False)
         self.register_buffer("_linear_idx", idx[~self.angular], persistent=False)
@@ -203,7 +205,7 @@ class DeLaN(LagrangianSystem):
         factors, slopes = [], []
         for k in range(self.n_dof):
             qk = q[:, k:k + 1]
-            if bool(self.angular[k]):
+            if self._angular_flags[k]:
                 c, s = torch.cos(qk), torch.sin(qk)
                 factors.append(torch.cat([torch.ones_like(qk), c, s], -1))
                 slopes.append(torch.cat([torch.zeros_like(qk), -s, c], -1))

@@ -7,8 +7,9 @@ model:                   # DeLaN, eq. (9)
   diagonal_shift: 1.0    # added to R's raw diagonal before the softplus: D starts at a sensible scale
   diagonal_min: 0.1      # lower bound of R's diagonal: keeps D away from the R -> 0 saddle of R R^T
   learn_energy_scale: false  # learn a factor on the identified energy unit (DeLaN's docstring)
-  potential_basis: null  # null (eq. 9's network) | multilinear (plus w^T (x)_i (1, cos q_i, sin q_i): DeLaN's docstring)
-                         # | auto (multilinear up to basis_max_functions functions, null above)
+  potential_basis: auto  # null (eq. 9's network) | multilinear (plus w^T (x)_i (1, cos q_i, sin q_i): DeLaN's docstring)
+                         # | auto (multilinear up to basis_max_functions functions, null above; chosen on validation,
+                         # unused seeds: docs/results.md, potential-basis-auto-selection)
   basis_max_functions: 243  # the largest basis that auto builds (3^5: a 5-link arm)
   basis_scale: 1.0       # the factor on the basis's w^T phi: a number | fan_in (1 / sqrt(number of basis functions))
 loss:                    # DeLaNLoss, eq. (12)
