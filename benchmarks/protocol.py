@@ -109,11 +109,11 @@ def main() -> None:
         extra += ["collector.total_frames=2000", "collector.iterations=2", "algo.updates_per_iteration=20"]
     if args.no_table and args.runs_dir is None:
         parser.error("--no-table keeps nothing without --runs-dir")
-    tmp = args.runs_dir / args.env if args.runs_dir else Path(tempfile.mkdtemp(prefix=f"protocol-{args.env}-"))
+    root = args.runs_dir / args.env if args.runs_dir else Path(tempfile.mkdtemp(prefix=f"protocol-{args.env}-"))
     env_args = ENV_ARGS.get(args.env, [f"+env={args.env}"])
 
     def run(seed: int) -> dict:
-        out = tmp / f"seed{seed}"
+        out = root / f"seed{seed}"
         if args.runs_dir is not None and (out / "eval.json").exists():
             return json.loads((out / "eval.json").read_text())
         return run_training([*env_args, f"seed={seed}", "logger=none", "progress=false", "plot=false", *extra], out)
@@ -121,7 +121,7 @@ def main() -> None:
     runs = [run(s) for s in args.seeds]
     if args.no_table:
         return
-    stability = [json.loads((tmp / f"seed{s}" / "stability.json").read_text()) for s in args.seeds]
+    stability = [json.loads((root / f"seed{s}" / "stability.json").read_text()) for s in args.seeds]
     refs = runs[0]["test_trajectories"]
     table = {row: {ref: {m: [(r["test"] if row == "llearn" else r["ablations"][row])[ref][m] for r in runs]
                          for m in ("rmse", "itae")} for ref in refs} for row in ROWS}

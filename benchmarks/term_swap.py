@@ -80,8 +80,9 @@ def diagnose(run: Path, seeds: list[int], refits: list[tuple[float, int]], swaps
     kept, _ = load_controller(run / "checkpoint.pt")
     references = {f"spline_{s}": task.reference("spline", spline_seed=s, spline_duration=spline_duration)
                   for s in seeds}
-    times = torch.arange(0.0, spline_duration, kept.control_dt, dtype=torch.float64).unsqueeze(-1)
-    positions = torch.cat([ref(times)[0].reshape(-1, kept.model.n_dof) for ref in references.values()])
+    positions = torch.cat([
+        ref(torch.arange(0.0, ref.duration, kept.control_dt, dtype=torch.float64).unsqueeze(-1))[0]
+        .reshape(-1, kept.model.n_dof) for ref in references.values()])
     true = task.true_model()
     gains = kept.gains()
     oracle = _score(task, references, true, gains)

@@ -202,16 +202,18 @@ class DeLaN(LagrangianSystem):
         """
         batch = q.shape[:-1]
         q = q.reshape(-1, self.n_dof)
-        factors, slopes = [], []
+        factors, slopes = [], []  # the slopes f_k' only where the gradient is asked for
         for k in range(self.n_dof):
             qk = q[:, k:k + 1]
             if self._angular_flags[k]:
                 c, s = torch.cos(qk), torch.sin(qk)
                 factors.append(torch.cat([torch.ones_like(qk), c, s], -1))
-                slopes.append(torch.cat([torch.zeros_like(qk), -s, c], -1))
+                if with_gradient:
+                    slopes.append(torch.cat([torch.zeros_like(qk), -s, c], -1))
             else:
                 factors.append(torch.cat([torch.ones_like(qk), qk], -1))
-                slopes.append(torch.cat([torch.zeros_like(qk), torch.ones_like(qk)], -1))
+                if with_gradient:
+                    slopes.append(torch.cat([torch.zeros_like(qk), torch.ones_like(qk)], -1))
         sizes = [f.shape[-1] for f in factors]
         w = self.potential_weights.to(q.dtype) * self._basis_factor
         lefts = [w.view(sizes[0], -1)]  # A_0 = W, its first axis apart; then A_k: [N, rest], rest = the axes after k
