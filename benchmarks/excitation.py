@@ -26,14 +26,33 @@ from hydra.utils import instantiate
 import llearn_torchrl
 from llearn_torchrl.train import _identification_steps
 from llearn_torchrl.trainers import excite
+from llearn_torchrl.trainers.identification import excitation_samples
 
 PLANTS = {"arm2dof": [], "crazyflie": [], "planar n=3": ["env.n_links=3"],
           "planar n=5": ["env.n_links=5", "collector.total_frames=20000"], "iiwa": []}
+# the plants as benchmarks/select_setting.py's --envs labels name them (for the --same-pairs files written here)
+SELECTION_LABELS = {"planar n=3": "planar3", "planar n=5": "planar5"}
 
 
 def _config(env: str, extra: list[str]):
     with initialize_config_dir(config_dir=str(Path(llearn_torchrl.__file__).parent / "configs"), version_base="1.3"):
         return compose("config", overrides=[f"+env={env}", *extra])
+
+
+@torch.no_grad()
+def identification_samples(label: str, seed: int):
+    """``(cfg, task, (q, qdot, qddot, u))``: plant ``label``'s default config and task, and the samples its default
+    run's identification phase fits the scales on (``trainers.identification.excitation_samples``)."""
+    cfg = _config(label.split()[0], PLANTS[label])
+    task = instantiate(cfg.env.task)
+    systems = int(cfg.env.num_envs)
+    env = task.env(cfg.env.train_trajectory, batch_size=systems)
+    sigma = (float(cfg.algo.noise_fraction) * env.action_high.double()).tolist()
+    env.close()
+    samples = excitation_samples(task, cfg.env.train_trajectory, _identification_steps(cfg, systems), sigma,
+                                 systems=systems, seed=seed,
+                                 env_kwargs={"max_tracking_error": float(cfg.env.collection_max_tracking_error)})
+    return cfg, task, samples
 
 
 @torch.no_grad()

@@ -23,14 +23,9 @@ from pathlib import Path
 
 import torch
 from _report import command, machine, stamp, write_section
-from excitation import PLANTS, _config
-from hydra.utils import instantiate
+from excitation import PLANTS, SELECTION_LABELS, identification_samples
 
-from llearn_torchrl.train import _identification_steps
-from llearn_torchrl.trainers.identification import INERTIA_FITS, estimate_scales, excitation_samples
-
-# the pairs file names each plant as benchmarks/select_setting.py's --envs labels do
-SELECTION_LABELS = {"planar n=3": "planar3", "planar n=5": "planar5"}
+from llearn_torchrl.trainers.identification import INERTIA_FITS, estimate_scales
 
 
 def _scale(M: torch.Tensor) -> float:
@@ -40,15 +35,7 @@ def _scale(M: torch.Tensor) -> float:
 
 @torch.no_grad()
 def probe(label: str, seed: int) -> dict:
-    cfg = _config(label.split()[0], PLANTS[label])
-    task = instantiate(cfg.env.task)
-    systems = int(cfg.env.num_envs)
-    env = task.env(cfg.env.train_trajectory, batch_size=systems)
-    sigma = (float(cfg.algo.noise_fraction) * env.action_high.double()).tolist()
-    env.close()
-    samples = excitation_samples(task, cfg.env.train_trajectory, _identification_steps(cfg, systems), sigma,
-                                 systems=systems, seed=seed,
-                                 env_kwargs={"max_tracking_error": float(cfg.env.collection_max_tracking_error)})
+    cfg, task, samples = identification_samples(label, seed)
     truth = task.true_model().mass_matrix(samples[0]).double().mean(0)
     row = {"plant": label, "seed": seed, "kept": len(samples[0])}
     scale = {}

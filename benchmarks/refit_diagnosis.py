@@ -80,6 +80,8 @@ def diagnose(run: Path, updates: int, seed: int = 0) -> list[dict]:
             for module in controller.model.modules():
                 if isinstance(module, torch.nn.Linear):
                     module.reset_parameters()
+            if getattr(controller.model, "potential_basis", None) is not None:  # a basis's weights start at zero
+                torch.nn.init.zeros_(controller.model.potential_weights)
         started = time.perf_counter()
         relative = _fit(controller, data, trainer, config["algo"], updates, seed)
         rows.append({"run": str(run), "model": f"{start} refit of its buffer", "updates": updates,

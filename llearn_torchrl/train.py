@@ -188,6 +188,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         model_kwargs["energy_scale"] = controller.model.energy_scale
         model_kwargs["potential_scale"] = controller.model.potential_scale
         model_kwargs["inertia_prior"] = controller.model.inertia_prior
+        model_kwargs["potential_basis"] = controller.model.potential_basis  # auto's outcome (the identification's)
         ablations = _ablations(cfg, task, controller, trainer, untrained, test_env)
     elif cfg.algo.get("build") is not None:
         controller, summary = _built(cfg, task, roles, test_env, logger, manual, gain_settings, out_dir)
@@ -413,6 +414,7 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
         calibrate=bool(identification) and auto_inertia, potential_unit=str(algo.get("potential_unit", "energy")),
         inertia_fit=str(algo.get("inertia_fit", "forward")), inertia_prior=algo.get("inertia_prior"),
         inertia_prior_ratio=float(algo.get("inertia_prior_ratio", 3.5)),
+        basis_min_share=None if algo.get("basis_min_share") is None else float(algo.basis_min_share),
         transition_sink=None if recorder is None else lambda data: recorder.add(data.cpu()), noise_rule=noise_rule,
         fit_tolerance=None if paper else algo.get("fit_tolerance"),
         max_update_chunks=chunks, refit=refit,
@@ -456,7 +458,8 @@ def _ablations(cfg, task, controller, trainer, untrained_state, test_env) -> dic
             model = ModelFree(controller.n_dof)
         elif label == "untrained":
             model = copy.deepcopy(controller.model)
-            model.load_state_dict(untrained_state)
+            kept = model.state_dict()  # a basis the identification dropped is not in the model any more
+            model.load_state_dict({k: v for k, v in untrained_state.items() if k in kept})
         else:
             model, parameters = _fit_mlp(cfg, controller.model, trainer)
             out[label] = {"parameters": parameters}

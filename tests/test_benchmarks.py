@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from llearn_torchrl.trainers.identification import estimate_scales
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -394,6 +396,26 @@ def test_inertia_fit_report_fits_a_default_arm_runs_excitation_both_ways(monkeyp
     row = importlib.import_module("inertia_fit").probe("arm2dof", 3)
     assert row["kept"] > 350 and row["forward"]["pd"] and row["inverse"]["pd"]
     assert row["forward"]["scale_ratio"] < row["inverse"]["scale_ratio"] < 1.1, row
+
+
+def test_potential_share_report_reads_the_identification_as_the_trainer_does_and_writes_the_pairs(
+        tmp_path, monkeypatch, capsys):
+    """benchmarks/potential_share.py on the arm (seed 3): the share the trainer's identification computes (the same
+    samples and fit), the basis kept at the config's threshold and dropped above the largest share, where its pairs
+    file marks the run as not the same as the baseline's."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    share = importlib.import_module("potential_share")
+    row = share.probe("arm2dof", 3, None)
+    _, task, samples = importlib.import_module("excitation").identification_samples("arm2dof", 3)
+    assert row["share"] == pytest.approx(estimate_scales(*samples, task.angular)["potential_share"], rel=1e-9)
+    assert max(row["share"]) > 0.5
+    assert row["threshold"] == 0.12 and row["basis_built"] and row["basis_kept"] and row["same"]
+    pairs = tmp_path / "pairs.jsonl"
+    _script(monkeypatch, "potential_share", "--seeds", "3", "--plants", "arm2dof", "--threshold", "100", "--pairs",
+            str(pairs))
+    assert json.loads(pairs.read_text()) == {"env": "arm2dof", "seed": 3, "same": False,
+                                             "largest_share": pytest.approx(max(row["share"]), rel=1e-9)}
+    assert "the basis dropped on 1 of 1 (plant, seed) pairs" in capsys.readouterr().out
 
 
 def test_validation_coverage_rescores_the_kept_controller_as_the_run_validated_it(tmp_path, monkeypatch, capsys):

@@ -237,6 +237,40 @@ def test_the_identification_sets_the_potential_unit_and_the_energy_unit_and_a_re
         trainer_for("force", inertia_prior="auto", inertia_prior_ratio=0.0)
 
 
+def test_the_identification_drops_an_auto_basis_where_the_excitation_shows_little_gravity_and_a_resume_follows():
+    """``basis_min_share``: an ``auto`` basis stays where the arm's gravity share reaches the threshold and goes where
+    it does not; the run without it is then the one built with no basis (the same weights after the identification
+    round), and a resume drops it again. An explicit ``multilinear`` basis is never dropped."""
+    def trainer_for(basis, identify=True, **kwargs):
+        torch.manual_seed(0)
+        make = partial(PlanarArmEnv, 2, "sine", lengths=[0.5, 0.5], torque_limit=30.0, batch_size=8,
+                       max_tracking_error=1.0)
+        trainer = _trainer(make(), DeLaN(2, hidden_sizes=(8,), potential_basis=basis), updates_per_iteration=2,
+                           sigma=[4.5, 4.5], calibrate=True, identification=partial(_excite, make(), [4.5, 4.5]),
+                           **kwargs)
+        if identify:  # right after the seed is set: the updates draw their batches from it
+            trainer._identify()
+        return trainer
+
+    kept, dropped = trainer_for("auto", basis_min_share=0.0), trainer_for("auto", basis_min_share=1e9)
+    share = kept.scales["potential_share"]
+    assert dropped.scales["potential_share"] == pytest.approx(share, rel=1e-9) and 0.1 < max(share) < 1e9
+    assert kept.scales["basis_removed"] is False and kept.controller.model.potential_basis == "multilinear"
+    assert dropped.scales["basis_removed"] is True and dropped.controller.model.potential_basis is None
+    none = trainer_for(None)
+    assert dropped.controller.model.state_dict().keys() == none.controller.model.state_dict().keys()
+    for (name, a), b in zip(none.controller.model.state_dict().items(), dropped.controller.model.state_dict().values()):
+        assert torch.equal(a, b), name
+    assert dropped.state_dict()["potential_basis"] is None
+    resumed = trainer_for("auto", identify=False, basis_min_share=1e9)
+    resumed.load_state_dict(dropped.state_dict())
+    assert resumed.controller.model.potential_basis is None
+    explicit = trainer_for("multilinear", basis_min_share=1e9)
+    assert explicit.controller.model.potential_basis == "multilinear" and "basis_removed" not in explicit.scales
+    with pytest.raises(ValueError, match="basis_min_share: expected a share >= 0"):
+        trainer_for("auto", identify=False, basis_min_share=-0.1)
+
+
 def test_diverging_episodes_are_dropped_counted_and_training_goes_on():
     env = Arm2DOFEnv("quintic", batch_size=8, max_velocity=2.0)  # big exploratory torques exceed 2 rad/s quickly
     trainer = _trainer(env, DeLaN(2, hidden_sizes=(8,)), updates_per_iteration=2)

@@ -40,9 +40,11 @@ def _train(tmp_path, *overrides, check=True):
 def test_tiny_llearn_run_writes_outputs_and_checkpoint_reloads(tmp_path):
     # in-process: the command itself is covered by the wandb, invalid-configuration, multirun and resume tests
     # the default refit=fallback with a tolerance no round meets: every round (the identification's, two
-    # collections') refits
-    _run(tmp_path, "+env=arm2dof", *SPLIT, "algo.fit_tolerance=1e-9")
+    # collections') refits; a gravity share no plant reaches drops the auto basis in the identification, so the
+    # untrained ablation and the checkpoint must follow the model without it
+    _run(tmp_path, "+env=arm2dof", *SPLIT, "algo.fit_tolerance=1e-9", "algo.basis_min_share=100")
     result = json.loads((tmp_path / "eval.json").read_text())
+    assert result["scales"]["basis_removed"] is True and 0.5 < max(result["scales"]["potential_share"]) < 100
     assert result["refit"] == "fallback" and result["fallback_refits"] == 3 and 0 <= result["fallback_kept"] <= 3
     assert result["updates"] == 3 * 2 * 4 * 3 and result["extra_update_chunks"] == 3 * 3  # 4 chunks each, twice
     assert {"env", "trajectory", "algo", "seed", "samples", "rmse", "itae", "train_time_s", "wall_s", "test",
@@ -62,6 +64,7 @@ def test_tiny_llearn_run_writes_outputs_and_checkpoint_reloads(tmp_path):
     assert stability["min_eig_mass_matrix"] > 0 and isinstance(stability["passed"], bool)
     assert torch.load(tmp_path / "rollout.pt", weights_only=False)["next"]["q"].shape == (480, 2)
     controller, meta = load_controller(tmp_path / "checkpoint.pt", env="arm2dof")
+    assert meta["model_kwargs"]["potential_basis"] is None and controller.model.potential_basis is None
     # the same suite env as the run's (batched numerics differ in the last bits from a batch-1 env's)
     suite = make_env("arm2dof", TrajectoryStack({n: reference("arm2dof", n) for n in ("quintic", "spline")}), batch_size=2)
     assert evaluate_suite(suite, controller).metrics["quintic"]["rmse"] == pytest.approx(result["rmse"], rel=1e-5)
@@ -262,16 +265,18 @@ def test_multirun_sweep_with_the_joblib_launcher(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_training_improves_tracking_and_its_log_round_trips_through_the_fit(tmp_path):
-    """The real trainer on the shipped arm, seeded and small (2,000 plant steps, 300 updates): on two test references
-    that neither training nor selection saw, the learned model tracks at least 20x better than the same DeLaN at its
-    initial weights and 2x better than no model, with the same gains (measured here on 2026-12-17, when the validation
-    rollouts were still fitted on: about 250x and 3.5-12x).
+    """The real trainer on the shipped arm, seeded and small (2,000 plant steps, 450 updates in three rounds): on two
+    test references that neither training nor selection saw, the learned model tracks at least 20x better than the
+    same DeLaN at its initial weights and 2x better than no model, with the same gains (measured here on 2026-12-24:
+    690x and 1,090x, 17x and 12.6x on the quintic and the chirp; on 2026-12-17, before the potential basis and while
+    the validation rollouts were still fitted on, about 250x and 3.5-12x).
 
     The run's log (``save_dataset=true``: every plant step in the format of docs/data.md) then goes through the
     offline fit and drives a controller with the rule's gains: logs -> fit -> controller, end to end. Measured here
-    on the chirp (2026-12-17, the arm's training family spanning +-1.3 rad): 1.7x the run's own online-trained model,
-    4.3x the same-gains oracle and 5.8x better than no model, from 1,600 logged training samples and 1,500 updates
-    (the bound on the oracle was 4x while the family spanned +-1 rad, where the same samples lay denser)."""
+    on the chirp (2026-12-24, the online run with the default potential basis): 0.95x the run's own online-trained
+    model, 2.1x the same-gains oracle and 13.6x better than no model, from 1,600 logged training samples and 700
+    updates (1,500 updates gave 0.74x, 1.4x and 22x; on 2026-12-17, before the basis, 1,500 gave 1.7x, 4.3x and
+    5.8x)."""
     from llearn_torchrl.data import load_dataset
     from llearn_torchrl.evaluation import evaluate_controllers
     from llearn_torchrl.fit import _workspace, fit_model, load_fitted_controller, save_model
@@ -290,7 +295,7 @@ def test_training_improves_tracking_and_its_log_round_trips_through_the_fit(tmp_
 
     log = load_dataset(tmp_path / "dataset.npz")
     assert len(log) == result["samples"] == 2000 and log.has_ground_truth
-    fit = fit_model(log, updates=1500, progress=False)
+    fit = fit_model(log, updates=700, progress=False)
     assert fit.metrics["torque_mse"] * 10 < fit.metrics["untrained_torque_mse"]
     save_model(tmp_path / "model.pt", fit.model, fit.model_kwargs, extra={"workspace": _workspace(fit.train)})
     env = make_env("arm2dof", TrajectoryStack([reference("arm2dof", "chirp")] * 3), batch_size=3)

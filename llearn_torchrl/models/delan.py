@@ -78,7 +78,10 @@ class DeLaN(LagrangianSystem):
             basis has at most ``basis_max_functions`` functions, ``None`` above. On the 7-DOF iiwa the full basis's
             2,187 weights, each moved by about the learning rate per Adam step, wrecked the first rounds' models
             (validation 2.6-5.1x worse on three seeds, section ``potential-basis-selection`` of docs/results.md),
-            where 243 (the 5-link arm) did not.
+            where 243 (the 5-link arm) did not. L-Learning's identification phase can still drop an ``"auto"`` basis
+            (:meth:`remove_basis`) where the excitation shows next to no gravity-like force
+            (:class:`~llearn_torchrl.trainers.LLearningTrainer`'s ``basis_min_share``; ``basis_auto`` says whether
+            the model was asked for ``"auto"``).
         basis_max_functions: the largest basis ``"auto"`` builds.
         basis_scale: the factor on :math:`w^\top \phi`: a number, or ``"fan_in"`` for :math:`1/\sqrt{|\phi|}`, which
             keeps an optimiser step on all of :math:`w` (Adam moves each weight by about its learning rate) from
@@ -163,6 +166,7 @@ class DeLaN(LagrangianSystem):
             raise ValueError(
                 f"DeLaN: unknown potential_basis {potential_basis!r}, expected None, 'multilinear' or 'auto'.")
         n_basis = 3 ** int(sum(angular)) * 2 ** (n_dof - int(sum(angular)))
+        self.basis_auto = potential_basis == "auto"
         if potential_basis == "auto":
             if int(basis_max_functions) < 1:
                 raise ValueError(f"DeLaN: basis_max_functions must be >= 1, got {basis_max_functions}.")
@@ -184,6 +188,22 @@ class DeLaN(LagrangianSystem):
         self.register_buffer("_raw_prior", torch.zeros(n_tril), persistent=False)
         self.register_buffer("_prior", torch.zeros(n_dof, n_dof, dtype=torch.float64), persistent=False)
         self.inertia_prior = inertia_prior
+
+    def remove_basis(self) -> None:
+        """Drop the potential basis: ``potential_basis`` becomes ``None`` and the model computes what one built
+        without it would (its weights were zero at first; no random draw made them, so the networks are the same).
+        An optimiser built before keeps the parameter, which gets no gradient and so never moves.
+
+        Examples:
+            >>> model = DeLaN(2, hidden_sizes=(8,), potential_basis="auto")
+            >>> model.remove_basis()
+            >>> model.potential_basis, hasattr(model, "potential_weights")
+            (None, False)
+        """
+        if self.potential_basis is None:
+            return
+        del self.potential_weights
+        self.potential_basis = None
 
     def _mlp(self, n_in: int, n_out: int) -> nn.ModuleList:
         sizes = (n_in, *self.hidden_sizes, n_out)

@@ -113,6 +113,9 @@ def estimate_scales(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor, u:
     eigenvalues the inertia scale (the DeLaN's ``energy_scale``). A joint fit matters: a per-coordinate one would
     leave the coupling :math:`M_{ij} \ddot q_j` out and bias every :math:`M_{ii}`. If no eigenvalue is positive it falls back to
     :math:`\mathrm{rms}(u) / \mathrm{rms}(\ddot q)`. The other scales are per-coordinate RMS values (floored).
+    ``potential_share`` (per coordinate, from the forward fit whatever ``inertia_fit``): the RMS of the fitted
+    gravity-like part :math:`P \phi(q)` about its mean, over the RMS of :math:`u` (``benchmarks/potential_share.py``
+    measures it on every shipped plant's excitation).
 
     ``inertia_fit="inverse"`` (beyond the paper) fits the other way round, :math:`\ddot q \approx A u + \dots` on the
     same state features, and takes :math:`M = \mathrm{sym}(A)^{-1}`. Under open-loop excitation the force is drawn
@@ -130,6 +133,8 @@ def estimate_scales(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor, u:
         >>> scales = estimate_scales(q, qdot, qddot, u)
         >>> [round(m, 3) for m in scales["diagonal_inertia"]]
         [2.0, 0.5]
+        >>> [round(s, 2) for s in scales["potential_share"]]  # the gravity's share of each force; 0 with none
+        [0.69, 0.97]
 
         A chain's gravity, ``sin(q1 + q2)``, is not among the features: the forward fit's inertia shrinks, the
         inverse fit's does not (the forces are drawn independently of the state, as the excitation's are).
@@ -146,8 +151,10 @@ def estimate_scales(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor, u:
     q, qdot, qddot, u = (x.reshape(-1, x.shape[-1]).to(torch.float64) for x in (q, qdot, qddot, u))
     n = q.shape[-1]
     features = constant_inertia_features(q, qdot, qddot, angular)  # [samples, features], qddot first
+    forward = torch.linalg.lstsq(features, u).solution  # u = M qddot + b + K qdot + P phi(q)
+    gravity = features[:, 2 * n + 1:] @ forward[2 * n + 1:]
     if inertia_fit == "forward":
-        M = torch.linalg.lstsq(features, u).solution[:n].T  # u = M qddot + ...
+        M = forward[:n].T
         M = 0.5 * (M + M.T)
         eig = torch.linalg.eigvalsh(M)
     else:
@@ -167,6 +174,7 @@ def estimate_scales(q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor, u:
         "inertia_fit": inertia_fit,
         "force_scale": floor(rms(u)).tolist(),
         "velocity_scale": floor(rms(qdot)).tolist(), "acceleration_scale": floor(rms(qddot)).tolist(),
+        "potential_share": (rms(gravity - gravity.mean(0)) / rms(u).clamp_min(1e-30)).tolist(),
     }
 
 

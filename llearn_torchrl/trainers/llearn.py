@@ -115,6 +115,11 @@ class LLearningTrainer:
             excitation's acceleration comes from the applied force, which attenuates the forward fit; ``None`` /
             ``False``: no prior.
         inertia_prior_ratio: ``inertia_prior="auto"``'s threshold on the inverse over the forward inertia scale.
+        basis_min_share: with ``calibrate``, a DeLaN built with ``potential_basis="auto"`` keeps its basis only where
+            the identification's gravity-like force is at least this share of the applied force on some coordinate
+            (the largest of ``scales["potential_share"]``, :func:`~llearn_torchrl.trainers.estimate_scales`);
+            below it the basis is dropped (``DeLaN.remove_basis``, ``scales["basis_removed"]``), so a plant with no
+            potential (the tilt-compensated Crazyflie's attitude) is not fitted one from noise. ``None``: no check.
         transition_sink: called with every batch of plant transitions, time along the last dimension: the
             identification's, each collection's and each validation reference's (e.g.
             :class:`~llearn_torchrl.data.DatasetRecorder`'s ``add``, to log the run in the dataset format).
@@ -190,6 +195,7 @@ class LLearningTrainer:
         inertia_fit: str = "forward",
         inertia_prior: bool | str | None = None,
         inertia_prior_ratio: float = 3.5,
+        basis_min_share: float | None = None,
         transition_sink: Callable[[TensorDictBase], None] | None = None,
         noise_rule: Callable[[torch.nn.Module], float] | None = None,
         fit_tolerance: float | None = None,
@@ -219,6 +225,10 @@ class LLearningTrainer:
                              f"{inertia_prior_ratio}.")
         self.inertia_fit, self.inertia_prior = inertia_fit, inertia_prior or None
         self.inertia_prior_ratio = float(inertia_prior_ratio)
+        if basis_min_share is not None and not basis_min_share >= 0:
+            raise ValueError(f"basis_min_share: expected a share >= 0 of the applied force or None, got "
+                             f"{basis_min_share}.")
+        self.basis_min_share = None if basis_min_share is None else float(basis_min_share)
         if fit_tolerance is not None and not fit_tolerance > 0:
             raise ValueError(f"fit_tolerance: expected a positive relative force error or None, got {fit_tolerance}.")
         if max_update_chunks < 1:
@@ -270,6 +280,7 @@ class LLearningTrainer:
             "energy_scale": getattr(self.controller.model, "energy_scale", None),
             "potential_scale": getattr(self.controller.model, "potential_scale", None),
             "inertia_prior": getattr(self.controller.model, "inertia_prior", None),
+            "potential_basis": getattr(self.controller.model, "potential_basis", None),
             "loss": self.loss_module.state_dict(), "optimizer": self.optimizer.state_dict(),
             "noise": None if self.noise is None else self.noise.state_dict(),
             "lr_scheduler": None if self.lr_scheduler is None else self.lr_scheduler.state_dict(),
@@ -291,6 +302,8 @@ class LLearningTrainer:
             model.potential_scale = state["potential_scale"]
         if state.get("inertia_prior") is not None:  # before the weights: a learned energy factor is at 0 then, as
             model.inertia_prior = state["inertia_prior"]  # it was when the identification set the prior
+        if state.get("potential_basis", "kept") is None and hasattr(model, "remove_basis"):
+            model.remove_basis()  # the identification dropped it (basis_min_share)
         model.load_state_dict(state["model"])
         if state.get("initial_weights") is not None:  # a resumed refit=reset run restarts from the run's own start
             self._initial = state["initial_weights"]
@@ -470,6 +483,13 @@ class LLearningTrainer:
                 prior = fits["inverse" if self.inertia_prior == "auto" else self.inertia_prior]["inertia_matrix"]
                 self.scales["prior_matrix"], self.scales["prior_fit"] = prior, self.inertia_prior
                 self.scales["inertia_prior_set"] = wanted and self._set_prior(prior)
+            model = self.controller.model
+            if (self.basis_min_share is not None and getattr(model, "basis_auto", False)
+                    and model.potential_basis is not None):
+                removed = max(self.scales["potential_share"]) < self.basis_min_share
+                if removed:
+                    model.remove_basis()
+                self.scales["basis_removed"] = removed
             self.scales["potential_scale"] = potential_unit(self.scales, self.potential_unit)
             self.controller.model.potential_scale = self.scales["potential_scale"]
             self.loss_module.force_scale.copy_(torch.as_tensor(self.scales["force_scale"]))
