@@ -17,6 +17,8 @@ RMSE(candidate) / validation RMSE(baseline) is below 1. No test figure enters th
 ``--max-env-ratio`` adds a second condition: no env's own geometric mean above it. ``--same-when FIELD``: where the
 candidate's eval.json has FIELD == 0 the candidate ran as the baseline would, by construction (e.g.
 ``fallback_refits`` of ``algo.refit=fallback``: no round fell back), so the baseline is not run and the ratio is 1.
+``--same-model`` (an ``algo.model.*`` override): where both values build the same DeLaN on an env (resolved from
+the env's config alone), neither is run and the ratio is 1.
 ``--same-pairs FILE`` (JSON lines ``{"env": LABEL, "seed": S, "same": true|false}``, e.g. from
 ``benchmarks/inertia_fit.py --pairs``): where ``same`` is true the candidate's run is the baseline's by construction,
 decided before any run, so neither is made and the ratio is 1.
@@ -31,6 +33,11 @@ import tempfile
 from pathlib import Path
 
 from _report import command, machine, run_training, stamp, write_section
+from excitation import _config
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from llearn_torchrl.trainers import make_model
 
 ENVS = ("arm2dof", "crazyflie")
 
@@ -40,6 +47,20 @@ def parse_env(spec: str) -> tuple[str, str, list[str]]:
     label, _, rest = spec.partition("=")
     env, _, overrides = (rest or label).partition(":")
     return label, env, [o for o in overrides.split(",") if o]
+
+
+def same_model(spec: str, override: str, values, fixed: list[str]) -> bool:
+    """Whether the two values of an ``algo.model.*`` override build the same DeLaN on the env of ``spec``: the
+    resolved basis, its scale and factor, and every parameter's and buffer's shape (no run, no plant step)."""
+    _, env, env_overrides = parse_env(spec)
+    built = []
+    for value in values:
+        cfg = _config(env, [*env_overrides, *fixed, f"{override}={value}"])
+        angular = [bool(a) for a in instantiate(cfg.env.task).angular]
+        model = make_model(len(angular), **{**OmegaConf.to_container(cfg.algo.model, resolve=True), "angular": angular})
+        built.append((model.potential_basis, model.basis_scale, model._basis_factor,
+                      {k: tuple(v.shape) for k, v in model.state_dict().items()}))
+    return built[0] == built[1]
 
 
 def run_result(run: Path | None, env: str, seed: int, overrides: list[str]) -> dict:
@@ -69,13 +90,25 @@ def main() -> None:
                         help="the candidate's eval.json FIELD == 0 means it ran as the baseline: ratio 1, no baseline run")
     parser.add_argument("--same-pairs", type=Path, default=None, metavar="FILE",
                         help="JSON lines {env, seed, same}: where same, the candidate is the baseline (no run, ratio 1)")
+    parser.add_argument("--same-model", action="store_true",
+                        help="(an algo.model.* override) where both values build the same DeLaN: ratio 1, no run")
     parser.add_argument("--write", action="store_true")
     args = parser.parse_args()
     labels = args.labels or args.values
-    unchanged = set()
+    unchanged, reason = set(), {}
     if args.same_pairs is not None:
         pairs = [json.loads(line) for line in args.same_pairs.read_text().splitlines() if line.strip()]
         unchanged = {(p["env"], int(p["seed"])) for p in pairs if p["same"]}
+        reason = {pair: args.same_pairs.name for pair in unchanged}
+    if args.same_model:
+        if not args.override.startswith("algo.model."):
+            raise SystemExit(f"--same-model compares the DeLaN the two values build: it needs an algo.model.* "
+                             f"override, got {args.override}.")
+        for spec in args.envs:
+            if same_model(spec, args.override, args.values, args.fixed):
+                new = {(parse_env(spec)[0], seed) for seed in args.seeds} - unchanged
+                unchanged |= new
+                reason.update({pair: "the same model" for pair in new})
     rows, ratios, per_env = [], [], {}
     for spec in args.envs:
         env = parse_env(spec)[0]
@@ -83,7 +116,7 @@ def main() -> None:
             if (env, seed) in unchanged:
                 ratios.append(1.0)
                 per_env.setdefault(env, []).append(1.0)
-                rows.append(f"| {env} | {seed} | = candidate (not run) | = baseline (not run: {args.same_pairs.name}) "
+                rows.append(f"| {env} | {seed} | = candidate (not run) | = baseline (not run: {reason[env, seed]}) "
                             "| 1.000 |")
                 continue
             extras = ([], args.candidate_extra)
@@ -115,7 +148,10 @@ def main() -> None:
              + (f" Where the candidate's `{args.same_when}` is 0 it ran as the baseline would (by construction), so the "
                 "baseline was not run and the ratio is 1." if args.same_when else "")
              + (f" Where `{args.same_pairs.name}` says the candidate runs as the baseline (decided before any run) "
-                "neither was run and the ratio is 1." if args.same_pairs else ""), "",
+                "neither was run and the ratio is 1." if args.same_pairs else "")
+             + (" Where both values build the same DeLaN on an env (its resolved basis and scale and every "
+                "parameter's shape, from the env's config alone) neither was run and the ratio is 1."
+                if args.same_model else ""), "",
              f"| env | seed | validation RMSE, {base} | validation RMSE, {cand} | {cand} / {base} |",
              "|---|---|---|---|---|", *rows, "",
              "Geometric mean of the ratios per env: " + ", ".join(f"{e} {m:.4f}" for e, m in env_means.items()) + ".",

@@ -189,6 +189,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         model_kwargs["potential_scale"] = controller.model.potential_scale
         model_kwargs["inertia_prior"] = controller.model.inertia_prior
         model_kwargs["potential_basis"] = controller.model.potential_basis  # auto's outcome (the identification's)
+        model_kwargs["basis_scale"] = controller.model.basis_scale  # and the scale it was built at
         ablations = _ablations(cfg, task, controller, trainer, untrained, test_env)
     elif cfg.algo.get("build") is not None:
         controller, summary = _built(cfg, task, roles, test_env, logger, manual, gain_settings, out_dir)

@@ -558,6 +558,25 @@ def test_select_setting_skips_the_pairs_a_probe_marked_as_the_baseline_and_runs_
     assert f"Geometric mean of the ratios: {0.2 ** 0.25:.4f}, so the default `algo.inertia_prior` is **auto**" in out
 
 
+def test_select_setting_skips_the_envs_where_both_values_build_the_same_model(tmp_path, monkeypatch, capsys):
+    """``--same-model``: a larger-basis scale changes the iiwa's model (2,187 functions, above the limit) and not the
+    3-link arm's (27, below it): only the iiwa's runs are read."""
+    for label, rmse in (("base", 0.4), ("fan", 0.2)):
+        run = tmp_path / f"iiwa-{label}-s6"
+        run.mkdir()
+        (run / "eval.json").write_text(json.dumps({"validation": {"rmse": rmse}}))
+    _forbid_select_setting_runs(monkeypatch)
+    _script(monkeypatch, "select_setting", "--override", "algo.model.large_basis_scale", "--values", "null", "fan_in",
+            "--labels", "base", "fan", "--envs", "planar3=planar:env.n_links=3", "iiwa", "--from", str(tmp_path),
+            "--seeds", "6", "--same-model")
+    out = capsys.readouterr().out
+    assert "| planar3 | 6 | = candidate (not run) | = baseline (not run: the same model) | 1.000 |" in out
+    assert "| iiwa | 6 | 0.4 | 0.2 | 0.500 |" in out
+    with pytest.raises(SystemExit, match="needs an algo.model"):
+        _script(monkeypatch, "select_setting", "--override", "algo.refit", "--values", "continue", "reset",
+                "--envs", "iiwa", "--from", str(tmp_path), "--seeds", "6", "--same-model")
+
+
 def test_select_setting_runs_a_missing_run_on_the_labelled_plant_into_its_folder(tmp_path, monkeypatch):
     """A labelled plant (``NAME=ENV:OVERRIDE,...``) runs as ``+env=ENV`` with its overrides, into ``--from``'s folder."""
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))

@@ -182,6 +182,24 @@ def test_auto_basis_is_built_up_to_its_size_limit():
     assert auto.state_dict().keys() == explicit.state_dict().keys()
     with pytest.raises(ValueError, match="basis_max_functions"):
         DeLaN(3, potential_basis="auto", basis_max_functions=0)
+    # large_basis_scale: above the limit the basis is built at that scale (below it, basis_scale is kept), and the
+    # resolved scale rebuilds the same model from an explicit choice, as a checkpoint does
+    q = torch.randn(4, 3, dtype=torch.float64)
+    fan = DeLaN(3, hidden_sizes=(8,), potential_basis="auto", basis_max_functions=26, large_basis_scale="fan_in").double()
+    small = DeLaN(3, hidden_sizes=(8,), potential_basis="auto", large_basis_scale="fan_in")
+    assert fan.potential_basis == "multilinear" and fan.basis_scale == "fan_in" and small.basis_scale == 1.0
+    with torch.no_grad():
+        fan.potential_weights.normal_()
+    rebuilt = DeLaN(3, hidden_sizes=(8,), potential_basis=fan.potential_basis, basis_scale=fan.basis_scale).double()
+    rebuilt.load_state_dict(fan.state_dict())
+    torch.testing.assert_close(rebuilt.potential(q), fan.potential(q))
+    unit = DeLaN(3, hidden_sizes=(8,), potential_basis="multilinear").double()  # the same weights at scale 1
+    unit.load_state_dict(fan.state_dict())
+    net = DeLaN(3, hidden_sizes=(8,), potential_basis="multilinear").double()
+    net.load_state_dict({**fan.state_dict(), "potential_weights": torch.zeros(27, dtype=torch.float64)})
+    torch.testing.assert_close(unit.potential(q) - net.potential(q), 27 ** 0.5 * (fan.potential(q) - net.potential(q)))
+    with pytest.raises(ValueError, match="large_basis_scale must be a positive number"):
+        DeLaN(3, potential_basis="auto", large_basis_scale=0.0)
 
 
 def test_constructor_errors():

@@ -82,7 +82,9 @@ class DeLaN(LagrangianSystem):
             (:meth:`remove_basis`) where the excitation shows next to no gravity-like force
             (:class:`~llearn_torchrl.trainers.LLearningTrainer`'s ``basis_min_share``; ``basis_auto`` says whether
             the model was asked for ``"auto"``).
-        basis_max_functions: the largest basis ``"auto"`` builds.
+        basis_max_functions: the largest basis ``"auto"`` builds at ``basis_scale``.
+        large_basis_scale: ``"auto"`` above ``basis_max_functions``: ``None`` builds no basis there; a number or
+            ``"fan_in"`` builds it at that scale instead of ``basis_scale`` (``basis_scale`` then holds it).
         basis_scale: the factor on :math:`w^\top \phi`: a number, or ``"fan_in"`` for :math:`1/\sqrt{|\phi|}`, which
             keeps an optimiser step on all of :math:`w` (Adam moves each weight by about its learning rate) from
             moving the potential more as the basis grows.
@@ -120,6 +122,7 @@ class DeLaN(LagrangianSystem):
         potential_basis: str | None = None,
         basis_scale: float | str = 1.0,
         basis_max_functions: int = 243,
+        large_basis_scale: float | str | None = None,
     ) -> None:
         super().__init__()
         if n_dof < 1:
@@ -167,15 +170,23 @@ class DeLaN(LagrangianSystem):
                 f"DeLaN: unknown potential_basis {potential_basis!r}, expected None, 'multilinear' or 'auto'.")
         n_basis = 3 ** int(sum(angular)) * 2 ** (n_dof - int(sum(angular)))
         self.basis_auto = potential_basis == "auto"
+        for name, value in (("basis_scale", basis_scale), ("large_basis_scale", large_basis_scale)):
+            if value is not None and value != "fan_in" and (isinstance(value, str) or not float(value) > 0):
+                raise ValueError(f"DeLaN: {name} must be a positive number or 'fan_in', got {value!r}.")
+        if basis_scale is None:
+            raise ValueError("DeLaN: basis_scale must be a positive number or 'fan_in', got None.")
         if potential_basis == "auto":
             if int(basis_max_functions) < 1:
                 raise ValueError(f"DeLaN: basis_max_functions must be >= 1, got {basis_max_functions}.")
-            potential_basis = "multilinear" if n_basis <= int(basis_max_functions) else None
+            potential_basis = None
+            if n_basis <= int(basis_max_functions):
+                potential_basis = "multilinear"
+            elif large_basis_scale is not None:
+                potential_basis, basis_scale = "multilinear", large_basis_scale
         self.potential_basis = potential_basis  # resolved: None or "multilinear"
+        self.basis_scale = basis_scale  # resolved: what an explicit "multilinear" needs to rebuild this model
         if potential_basis is not None:
             self.potential_weights = nn.Parameter(torch.zeros(n_basis))
-        if basis_scale != "fan_in" and (isinstance(basis_scale, str) or not float(basis_scale) > 0):
-            raise ValueError(f"DeLaN: basis_scale must be a positive number or 'fan_in', got {basis_scale!r}.")
         self._basis_factor = n_basis ** -0.5 if basis_scale == "fan_in" else float(basis_scale)
         # Scatter matrix from the packed lower triangle to the flattened n x n factor, diagonal entries first.
         rows, cols = torch.tril_indices(n_dof, n_dof)

@@ -12,6 +12,8 @@ model:                   # DeLaN, eq. (9)
                          # unused seeds: docs/results.md, potential-basis-auto-selection)
   basis_max_functions: 243  # the largest basis that auto builds (3^5: a 5-link arm)
   basis_scale: 1.0       # the factor on the basis's w^T phi: a number | fan_in (1 / sqrt(number of basis functions))
+  large_basis_scale: null  # auto above basis_max_functions: null = no basis | a number or fan_in = the basis at that
+                           # scale (the iiwa's 2,187 functions; DeLaN's docstring)
 loss:                    # DeLaNLoss, eq. (12)
   method: structured     # structured (forward-mode torch.func Jacobians, Christoffel symbols) | hessian (eq. 11
                          # literally: torch.func Hessians of L); the tests prove both give the same value
