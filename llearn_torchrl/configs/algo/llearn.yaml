@@ -72,9 +72,9 @@ inertia_prior: auto      # start the DeLaN's mass matrix from a fitted constant 
 inertia_prior_ratio: 3.5 # auto's threshold (inverse over forward scale)
 basis_min_share: 0.12    # model.potential_basis=auto keeps its basis only where the identification's gravity-like
                          # force is at least this share of the applied force on some coordinate (scales.potential_share;
-                         # null = no check): 0.44-2.2 on the arms, 0.19-0.25 on the 5-link arm, 0.06-0.09 on the
-                         # Crazyflie, which has no potential (benchmarks/potential_share.py); chosen on validation,
-                         # unused seeds (docs/results.md, potential-basis-gate-selection: 0.994)
+                         # null = no check): on seeds 0-2 and 15-17, 1.7-2.2 on the 2-DOF arm, 0.36-0.56 on 3
+                         # links, 0.20-0.28 on 5, 0.07-0.09 on the Crazyflie, which has no potential (docs/results.md,
+                         # potential-share); chosen on validation, unused seeds (potential-basis-gate-selection: 0.994)
 identification_fraction: 0.04  # share of the budget spent on open-loop excitation before iteration 1, which sets
                                # the energy and force scales (env.inertia_scale / force_scale null)
 ablations: [oracle, modelfree, untrained, mlp]  # scored on the test references with L-Learning's final gains
