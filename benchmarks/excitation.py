@@ -22,10 +22,11 @@ import torch
 from _report import command, machine, stamp, write_section
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
+from omegaconf import OmegaConf
 
 import llearn_torchrl
 from llearn_torchrl.train import _identification_steps
-from llearn_torchrl.trainers import excite
+from llearn_torchrl.trainers import excite, make_model
 from llearn_torchrl.trainers.identification import excitation_samples
 
 PLANTS = {"arm2dof": [], "crazyflie": [], "planar n=3": ["env.n_links=3"],
@@ -37,6 +38,12 @@ SELECTION_LABELS = {"planar n=3": "planar3", "planar n=5": "planar5"}
 def _config(env: str, extra: list[str]):
     with initialize_config_dir(config_dir=str(Path(llearn_torchrl.__file__).parent / "configs"), version_base="1.3"):
         return compose("config", overrides=[f"+env={env}", *extra])
+
+
+def config_model(cfg, task):
+    """The DeLaN a run of ``cfg`` on ``task`` builds before its identification (``algo.model``, the task's angles)."""
+    angular = [bool(a) for a in task.angular]
+    return make_model(len(angular), **{**OmegaConf.to_container(cfg.algo.model, resolve=True), "angular": angular})
 
 
 @torch.no_grad()

@@ -20,18 +20,15 @@ import json
 from pathlib import Path
 
 from _report import command, machine, stamp, write_section
-from excitation import PLANTS, SELECTION_LABELS, identification_samples
-from omegaconf import OmegaConf
+from excitation import PLANTS, SELECTION_LABELS, config_model, identification_samples
 
-from llearn_torchrl.trainers import make_model
 from llearn_torchrl.trainers.identification import estimate_scales
 
 
 def probe(label: str, seed: int, threshold: float | None) -> dict:
     cfg, task, samples = identification_samples(label, seed)
-    angular = [bool(a) for a in task.angular]
-    model = make_model(len(angular), **{**OmegaConf.to_container(cfg.algo.model, resolve=True), "angular": angular})
-    share = estimate_scales(*samples, angular)["potential_share"]
+    model = config_model(cfg, task)
+    share = estimate_scales(*samples, task.angular)["potential_share"]
     threshold = float(cfg.algo.basis_min_share) if threshold is None else threshold
     built = model.potential_basis is not None
     kept = built and not (model.basis_auto and max(share) < threshold)

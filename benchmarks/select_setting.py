@@ -33,11 +33,8 @@ import tempfile
 from pathlib import Path
 
 from _report import command, machine, run_training, stamp, write_section
-from excitation import _config
+from excitation import _config, config_model
 from hydra.utils import instantiate
-from omegaconf import OmegaConf
-
-from llearn_torchrl.trainers import make_model
 
 ENVS = ("arm2dof", "crazyflie")
 
@@ -51,14 +48,13 @@ def parse_env(spec: str) -> tuple[str, str, list[str]]:
 
 def same_model(spec: str, override: str, values, fixed: list[str]) -> bool:
     """Whether the two values of an ``algo.model.*`` override build the same DeLaN on the env of ``spec``: the
-    resolved basis, its scale and factor, and every parameter's and buffer's shape (no run, no plant step)."""
+    resolved basis, its scale, and every parameter's and buffer's shape (no run, no plant step)."""
     _, env, env_overrides = parse_env(spec)
     built = []
     for value in values:
         cfg = _config(env, [*env_overrides, *fixed, f"{override}={value}"])
-        angular = [bool(a) for a in instantiate(cfg.env.task).angular]
-        model = make_model(len(angular), **{**OmegaConf.to_container(cfg.algo.model, resolve=True), "angular": angular})
-        built.append((model.potential_basis, model.basis_scale, model._basis_factor,
+        model = config_model(cfg, instantiate(cfg.env.task))
+        built.append((model.potential_basis, model.basis_scale,
                       {k: tuple(v.shape) for k, v in model.state_dict().items()}))
     return built[0] == built[1]
 

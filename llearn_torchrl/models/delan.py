@@ -171,10 +171,10 @@ class DeLaN(LagrangianSystem):
         n_basis = 3 ** int(sum(angular)) * 2 ** (n_dof - int(sum(angular)))
         self.basis_auto = potential_basis == "auto"
         for name, value in (("basis_scale", basis_scale), ("large_basis_scale", large_basis_scale)):
-            if value is not None and value != "fan_in" and (isinstance(value, str) or not float(value) > 0):
+            if value is None and name == "large_basis_scale":
+                continue
+            if value != "fan_in" and (value is None or isinstance(value, str) or not float(value) > 0):
                 raise ValueError(f"DeLaN: {name} must be a positive number or 'fan_in', got {value!r}.")
-        if basis_scale is None:
-            raise ValueError("DeLaN: basis_scale must be a positive number or 'fan_in', got None.")
         if potential_basis == "auto":
             if int(basis_max_functions) < 1:
                 raise ValueError(f"DeLaN: basis_max_functions must be >= 1, got {basis_max_functions}.")
