@@ -7,9 +7,10 @@ of the fitted gravity-like part ``P phi(q)`` about its mean over the RMS of the 
 ``basis_max_functions``); ``kept``: whether the basis survives ``algo.basis_min_share`` (the largest share at or
 above it).
 
-``--write`` puts the table into section ``potential-share`` of docs/results.md; ``--pairs FILE`` writes one JSON line
-per (plant, seed), ``same`` where the threshold leaves the run as it is without one (no basis built, or the basis
-kept), for ``benchmarks/select_setting.py --same-pairs FILE``: decided before any run, from the identification alone.
+``--write`` puts the table into section ``potential-share`` of docs/results.md (``--section``: another);
+``--pairs FILE`` writes one JSON line per (plant, seed), ``same`` where the threshold leaves the run as it is without
+one (no basis built, or the basis kept), for ``benchmarks/select_setting.py --same-pairs FILE``: decided before any
+run, from the identification alone.
 
     python benchmarks/potential_share.py [--seeds 15 16 17] [--threshold 0.12] [--write] [--pairs FILE]
 """
@@ -42,6 +43,7 @@ def main() -> None:
     parser.add_argument("--plants", nargs="+", default=list(PLANTS), choices=list(PLANTS))
     parser.add_argument("--threshold", type=float, default=None, help="default: the config's algo.basis_min_share")
     parser.add_argument("--write", action="store_true")
+    parser.add_argument("--section", default="potential-share", help="the section --write fills")
     parser.add_argument("--pairs", type=Path, default=None, help="write the threshold's decision per (plant, seed)")
     args = parser.parse_args()
     rows = [probe(label, seed, args.threshold) for label in args.plants for seed in args.seeds]
@@ -71,7 +73,7 @@ def main() -> None:
                                                   "same": r["same"], "largest_share": max(r["share"])}) + "\n"
                                       for r in rows))
     if args.write:
-        write_section("potential-share", text, {"machine": machine(), "date": stamp(), "command": command(), "rows": rows})
+        write_section(args.section, text, {"machine": machine(), "date": stamp(), "command": command(), "rows": rows})
 
 
 if __name__ == "__main__":
