@@ -236,6 +236,34 @@ def bench_collection(repeats):
     return rows
 
 
+def bench_plant(repeats):
+    """One control step of the torch plants' RK4 (5 substeps, 20 dynamics evaluations): the same arithmetic on
+    torch tensors and on numpy arrays, which the CPU simulator uses up to the system's ``numpy_max_batch``."""
+    from llearn_torchrl.envs.planar import PlanarArm
+    from llearn_torchrl.envs.rigid_body import RigidBodyTrackingEnv
+    from llearn_torchrl.envs.trajectories import SineTrajectory
+
+    rows = []
+    for label, system in (("2-DOF arm (closed form)", TwoLinkArm()), ("5-link planar arm (LU solve)", PlanarArm(5))):
+        n = system.n_dof
+        for batch in (1, 64, 1024):
+            ref = SineTrajectory(amplitude=[0.3] * n, frequency=1.0, duration=1.0)
+            envs = {k: RigidBodyTrackingEnv(system, ref, action_limit=50.0, batch_size=batch) for k in ("torch", "numpy")}
+            envs["torch"]._numpy, envs["numpy"]._numpy = False, True
+            g = torch.Generator().manual_seed(batch)
+            q, qdot, u = 0.5 * torch.randn(batch, n, generator=g), torch.randn(batch, n, generator=g), torch.zeros(batch, n)
+
+            def step(env):  # from the same state every call: a state that runs away would time other arithmetic
+                env._q, env._qdot = q.clone(), qdot.clone()
+                env._simulate(u)
+
+            times = interleaved({k: partial(step, env) for k, env in envs.items()}, repeats * 4, warmup=5)
+            for name, t in times.items():
+                rows.append((f"plant step, {label}", f"RK4 on {name}", batch, t, f"{batch / t:,.0f} system steps/s",
+                             f"{times['torch'] / t:.2f}x"))
+    return rows
+
+
 def bench_reference(repeats):
     """The reference at a step of the arm's test suite (six references side by side, as the evaluation rolls them
     out): evaluated at the step's time, member by member, against a lookup in the table the env builds at reset."""
@@ -275,6 +303,7 @@ def main() -> None:
     rows += bench_loss_scaling(ns, batches, repeats)
     rows += bench_controller(repeats * 4, compile_variants=not args.quick)
     rows += bench_controller_n(7, repeats * 4, compile_variants=not args.quick)
+    rows += bench_plant(repeats)
     rows += bench_collection(repeats)
     rows += bench_reference(repeats)
     if not args.quick:

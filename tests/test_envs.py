@@ -1,4 +1,5 @@
 import math
+import warnings
 
 import pytest
 import torch
@@ -20,6 +21,7 @@ from llearn_torchrl.envs import (
     arm_trajectory,
 )
 from llearn_torchrl.envs.arm2dof import ARM_PROTOCOL, ARM_TRAJECTORIES
+from llearn_torchrl.envs.planar import PlanarArm
 from llearn_torchrl.evaluation import evaluate_suite, evaluate_tracking
 from llearn_torchrl.modules import LyapunovController
 
@@ -311,3 +313,58 @@ def test_the_protocol_s_roles_are_disjoint_and_every_name_builds():
         assert isinstance(ref, Trajectory) and ref.n_dof == 2
     with pytest.raises(ValueError, match="Unknown arm trajectory"):
         arm_trajectory("zigzag")
+
+
+@pytest.mark.parametrize("make", [lambda: (TwoLinkArm(payload=0.5), 0.0), lambda: (TwoLinkArm(), [0.3, 0.1]),
+                                  lambda: (PlanarArm(3), 0.0), lambda: (PlanarArm(4), 0.2)],
+                         ids=["arm", "arm friction", "planar3", "planar4 friction"])
+def test_the_numpy_simulation_steps_as_the_torch_one(make):
+    """On the CPU a system with ``numpy_max_batch`` is simulated in numpy: the same RK4 steps as torch's, to float32
+    rounding, from the same states under the same forces (a diverging member included, with no numpy warning)."""
+    from llearn_torchrl.envs.rigid_body import RigidBodyTrackingEnv
+
+    system, friction = make()
+    n = system.n_dof
+    ref = SineTrajectory(amplitude=[0.3] * n, frequency=1.0, duration=1.0)
+    envs = [RigidBodyTrackingEnv(system, ref, action_limit=40.0, friction=friction, batch_size=5) for _ in range(2)]
+    assert envs[0]._numpy and system.numpy_max_batch >= 256
+    envs[1]._numpy = False
+    torch.manual_seed(0)
+    q, qdot, u = torch.randn(5, n), 2 * torch.randn(5, n), 20 * torch.randn(5, n)
+    qdot[0] = 1e30  # overflows within the step: both give non-finite values, with no numpy warning
+    out = []
+    for env in envs:
+        env._q, env._qdot = q.clone(), qdot.clone()
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            steps = [env._simulate(u)["qddot_true"] for _ in range(3)]
+        out.append((env._q, env._qdot, *steps))
+    for fast, reference in zip(*out):
+        assert fast.dtype == reference.dtype == torch.float32 and not torch.isfinite(fast[0]).all()
+        torch.testing.assert_close(fast[1:], reference[1:], rtol=2e-5, atol=2e-5)
+
+
+
+def test_a_system_without_numpy_dynamics_and_a_large_planar_batch_are_simulated_in_torch():
+    from llearn_torchrl.envs.rigid_body import RigidBodyTrackingEnv
+    from llearn_torchrl.systems import LagrangianSystem
+
+    class TorchOnly(LagrangianSystem):  # a user's system: its terms only
+        n_dof = 2
+
+        def terms(self, q, qdot):
+            return TwoLinkArm().terms(q, qdot)
+
+    ref = SineTrajectory(amplitude=[0.3, 0.3], frequency=1.0, duration=1.0)
+    envs = [RigidBodyTrackingEnv(system, ref, action_limit=40.0, batch_size=4) for system in (TorchOnly(), TwoLinkArm())]
+    assert [env._numpy for env in envs] == [False, True]
+    many = RigidBodyTrackingEnv(PlanarArm(3), SineTrajectory(amplitude=[0.3] * 3, frequency=1.0, duration=1.0),
+                                action_limit=40.0, batch_size=512)
+    assert not many._numpy  # beyond PlanarArm.numpy_max_batch
+    torch.manual_seed(0)
+    q, qdot, u = torch.randn(4, 2), torch.randn(4, 2), 10 * torch.randn(4, 2)
+    for env in envs:
+        env._q, env._qdot = q.clone(), qdot.clone()
+        env._simulate(u)
+    torch.testing.assert_close(envs[0]._q, envs[1]._q, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(envs[0]._qdot, envs[1]._qdot, rtol=1e-5, atol=1e-5)

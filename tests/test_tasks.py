@@ -102,7 +102,7 @@ def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
     # benchmarks/term_swap.py on the same run: the rows, and hybrids that really take the true model's terms
     import term_swap
 
-    rows = term_swap.diagnose(tmp_path, seeds=[7], refits=[(0.001, 5)], swaps=("", "G", "DCG"), spline_duration=8.0)
+    rows = term_swap.diagnose(tmp_path, seeds=[7], refits=[(0.001, 5)], swaps=("", "G", "DCG"), spline_duration=6.0)
     assert [r["model"] for r in rows] == ["learned (the kept model)", "true G", "true D, C, G",
                                           "learned, refitted warm: 5 updates at lr 0.001"]
     learned, true_g, everything, refit = rows

@@ -181,7 +181,7 @@ def test_two_collection_processes_collect_the_exact_budget():
         make_replay_buffer,
     )
 
-    eval_env = Arm2DOFEnv("quintic")
+    eval_env = Arm2DOFEnv("validation_sine")  # 5 s: the validation rollouts are not under test
     model = make_model(2)
     controller = make_controller(model, eval_env, Lambda=20.0, H=5.0, A=0.01)
     noise = make_noise(eval_env, sigma_init=5.0, total_frames=192, frames_per_batch=96)
@@ -268,15 +268,13 @@ def test_training_improves_tracking_and_its_log_round_trips_through_the_fit(tmp_
     """The real trainer on the shipped arm, seeded and small (2,000 plant steps, 450 updates in three rounds): on two
     test references that neither training nor selection saw, the learned model tracks at least 20x better than the
     same DeLaN at its initial weights and 2x better than no model, with the same gains (measured here on 2026-12-24:
-    690x and 1,090x, 17x and 12.6x on the quintic and the chirp; on 2026-12-17, before the potential basis and while
-    the validation rollouts were still fitted on, about 250x and 3.5-12x).
+    690x and 302x, 17x and 12.5x on the quintic and the fast sine).
 
     The run's log (``save_dataset=true``: every plant step in the format of docs/data.md) then goes through the
     offline fit and drives a controller with the rule's gains: logs -> fit -> controller, end to end. Measured here
-    on the chirp (2026-12-24, the online run with the default potential basis): 0.95x the run's own online-trained
-    model, 2.1x the same-gains oracle and 13.6x better than no model, from 1,600 logged training samples and 700
-    updates (1,500 updates gave 0.74x, 1.4x and 22x; on 2026-12-17, before the basis, 1,500 gave 1.7x, 4.3x and
-    5.8x)."""
+    on the fast sine (2026-12-24): 1.14x the run's own online-trained model, 2.9x the same-gains oracle and 10.7x
+    better than no model, from 1,600 logged training samples and 700 updates. (The 20 s chirp, which this test used
+    before the 10 s fast sine took its place to halve the rollouts, gave 0.95x, 2.1x and 13.6x.)"""
     from llearn_torchrl.data import load_dataset
     from llearn_torchrl.evaluation import evaluate_controllers
     from llearn_torchrl.fit import _workspace, fit_model, load_fitted_controller, save_model
@@ -284,11 +282,11 @@ def test_training_improves_tracking_and_its_log_round_trips_through_the_fit(tmp_
     from llearn_torchrl.trainers.factories import make_controller
 
     _run(tmp_path, "+env=arm2dof", ONE_VALIDATION, "collector.total_frames=2000", "collector.iterations=2",
-         "algo.updates_per_iteration=150", "env.test_trajectories=[quintic,chirp]", "algo.ablations=[untrained,modelfree]",
+         "algo.updates_per_iteration=150", "env.test_trajectories=[quintic,fast_sine]", "algo.ablations=[untrained,modelfree]",
          "algo.fit_tolerance=null",  # the fixed count its figures above were measured at
          "save_dataset=true", "logger=none", "plot=false", "progress=false")
     result = json.loads((tmp_path / "eval.json").read_text())
-    for name in ("quintic", "chirp"):
+    for name in ("quintic", "fast_sine"):
         learned = result["test"][name]["rmse"]
         assert 20 * learned < result["ablations"]["untrained"][name]["rmse"], result
         assert 2 * learned < result["ablations"]["modelfree"][name]["rmse"], result
@@ -298,13 +296,13 @@ def test_training_improves_tracking_and_its_log_round_trips_through_the_fit(tmp_
     fit = fit_model(log, updates=700, progress=False)
     assert fit.metrics["torque_mse"] * 10 < fit.metrics["untrained_torque_mse"]
     save_model(tmp_path / "model.pt", fit.model, fit.model_kwargs, extra={"workspace": _workspace(fit.train)})
-    env = make_env("arm2dof", TrajectoryStack([reference("arm2dof", "chirp")] * 3), batch_size=3)
+    env = make_env("arm2dof", TrajectoryStack([reference("arm2dof", "fast_sine")] * 3), batch_size=3)
     fitted, _ = load_fitted_controller(tmp_path / "model.pt", env)
     gains = {k: v for k, v in fitted.gains().items() if k in ("Lambda", "H", "A", "alpha")}
     rows = {"fitted": fitted, "oracle": make_controller(TwoLinkArm(), env, **gains),
             "none": make_controller(ModelFree(2), env, **gains)}
-    scores = {k: v.metrics["chirp"]["rmse"] for k, v in evaluate_controllers(env, rows, ["chirp"]).items()}
-    online = result["test"]["chirp"]["rmse"]
+    scores = {k: v.metrics["fast_sine"]["rmse"] for k, v in evaluate_controllers(env, rows, ["fast_sine"]).items()}
+    online = result["test"]["fast_sine"]["rmse"]
     assert scores["fitted"] < 2.5 * online and scores["fitted"] < 6 * scores["oracle"], (scores, online)
     assert 3 * scores["fitted"] < scores["none"], scores
 

@@ -27,7 +27,6 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
-from scipy.optimize import differential_evolution
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Composite, Unbounded
@@ -263,6 +262,9 @@ def tune_pid(
         counts["generation"] += 1
         if callback is not None:
             callback(counts["generation"], float(intermediate_result.fun))
+
+    # imported here: scipy.optimize costs every command 0.5 s of start-up, and only this tuning uses it
+    from scipy.optimize import differential_evolution
 
     previous = torch.get_num_threads()
     if threads is not None:

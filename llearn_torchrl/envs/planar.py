@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 
 from llearn_torchrl.envs.rigid_body import RigidBodyTrackingEnv
@@ -131,21 +132,32 @@ class PlanarArm(LagrangianSystem):
         return TORQUE_LIMIT_FACTOR * float(self.max_gravity_torque()[0])
 
     # --------------------------------------------------------------- dynamics
-    def _constants(self, like: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """``(beta, g mu, S, S^-T as a right factor, S^-1 as a right factor)`` in ``like``'s dtype and device."""
-        key = (like.dtype, like.device)
+    #: :meth:`forward_dynamics` also takes numpy arrays: :class:`~llearn_torchrl.envs.RigidBodyTrackingEnv` simulates
+    #: up to this many systems in numpy on the CPU; beyond, torch's batched LU solve wins over numpy's per-matrix one
+    #: (``benchmarks/perf.py``, "plant step": 5 links, 1.6x numpy's speed at 64 systems, 0.7x at 1,024)
+    numpy_max_batch = 256
+
+    def _constants(self, like) -> tuple:
+        """``(beta, g mu, S, S^-T as a right factor, S^-1 as a right factor)`` in ``like``'s dtype and device (numpy
+        arrays for a numpy ``like``)."""
+        key = (like.dtype, getattr(like, "device", None))
         if key not in self._cache:
             n = self.n_links
             S = torch.tril(torch.ones(n, n, dtype=torch.float64))  # theta = S q
             diff = torch.eye(n, dtype=torch.float64) - torch.diag(torch.ones(n - 1, dtype=torch.float64), -1)  # S^-1
             values = (self.beta, self.g * self.first_moments, S, diff, diff.mT)
-            self._cache[key] = tuple(v.to(dtype=like.dtype, device=like.device).contiguous() for v in values)
+            if isinstance(like, np.ndarray):
+                self._cache[key] = tuple(np.ascontiguousarray(v.numpy(), dtype=like.dtype) for v in values)
+            else:
+                self._cache[key] = tuple(v.to(dtype=like.dtype, device=like.device).contiguous() for v in values)
         return self._cache[key]
 
-    def _absolute(self, q, qdot, beta):
+    @staticmethod
+    def _absolute(q, qdot, beta):
         r"""Absolute angles' ``cs = (cos, sin) [*B, 2, n]``, rates :math:`\dot\theta` and :math:`\bar D(\theta)`."""
+        xp = np if isinstance(q, np.ndarray) else torch
         theta, w = q.cumsum(-1), qdot.cumsum(-1)
-        cs = torch.stack([torch.cos(theta), torch.sin(theta)], -2)
+        cs = xp.stack([xp.cos(theta), xp.sin(theta)], axis=-2)
         return cs, w, beta * (cs.mT @ cs)  # beta_ij (c_i c_j + s_i s_j) = beta_ij cos(theta_i - theta_j)
 
     @staticmethod
@@ -153,8 +165,8 @@ class PlanarArm(LagrangianSystem):
         r""":math:`\bar C \dot\theta + \bar G` without the matrix: :math:`\sum_j \beta_{ij} (s_i c_j - c_i s_j)
         \dot\theta_j^2 + g \mu_i s_i`."""
         # (c, s) w^2 @ beta: sum_j beta_ij (c_j, s_j) w_j^2 (beta symmetric), a right factor folds into one matmul
-        (c, s), (rc, rs) = cs.unbind(-2), ((cs * (w * w).unsqueeze(-2)) @ beta).unbind(-2)
-        return torch.addcmul(s * (rc + g_mu), c, rs, value=-1.0)
+        r = (cs * (w * w)[..., None, :]) @ beta
+        return cs[..., 1, :] * (r[..., 0, :] + g_mu) - cs[..., 0, :] * r[..., 1, :]
 
     def terms(self, q, qdot):
         r"""``(D, C, G)`` of eq. (4): :math:`S^\top \bar D S`, the Christoffel :math:`S^\top \bar C S`, :math:`S^\top \bar G`."""
@@ -185,7 +197,10 @@ class PlanarArm(LagrangianSystem):
         beta, g_mu, _, diff, diff_t = self._constants(q)
         cs, w, D_abs = self._absolute(q, qdot, beta)
         rhs = u @ diff - self._bias(cs, w, beta, g_mu)  # (S^-T u)_i = u_i - u_{i+1}
-        theta_ddot, _ = torch.linalg.solve_ex(D_abs, rhs)  # D_abs is positive definite: no singular case to report
+        if isinstance(q, np.ndarray):
+            theta_ddot = np.linalg.solve(D_abs, rhs[..., None])[..., 0]
+        else:
+            theta_ddot, _ = torch.linalg.solve_ex(D_abs, rhs)  # D_abs is positive definite: no singular case to report
         return theta_ddot @ diff_t  # qddot_i = theta_ddot_i - theta_ddot_{i-1}
 
 

@@ -1,13 +1,20 @@
 """Rigid-body systems given by their Lagrangian terms, simulated with fixed-step RK4 under a zero-order hold."""
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 
 from llearn_torchrl.envs.tracking import TrackingEnvBase
 from llearn_torchrl.envs.trajectories import Trajectory
 from llearn_torchrl.systems import LagrangianSystem
+
+
+def _axpy(x, y, alpha=1.0):
+    """``x + alpha y`` on numpy arrays, ``torch.add``'s signature."""
+    return x + alpha * y
 
 
 class TwoLinkArm(LagrangianSystem):
@@ -45,27 +52,39 @@ class TwoLinkArm(LagrangianSystem):
         self.j2 = inertia + m2 * (l2 / 2 - self.lc2) ** 2 + payload * (l2 - self.lc2) ** 2
         self._cache: dict = {}
 
-    def forward_dynamics(self, q, qdot, u) -> torch.Tensor:
-        """``D^{-1} (u - C qdot - G)`` in closed form (the 2x2 inverse): the simulator's inner loop, 20 calls a step."""
-        a1, a2, a3, g1, g2 = self._constants(q)
-        (a, b), (da, db), (u1, u2) = q.unbind(-1), qdot.unbind(-1), u.unbind(-1)
-        a2cb = a2 * torch.cos(b)
-        d11, d12 = torch.add(a1, a2cb, alpha=2.0), a3 + a2cb
-        h = a2 * torch.sin(b)  # minus the Coriolis factor
-        gravity2 = g2 * torch.sin(a + b)
-        rhs1 = u1 + h * db * torch.add(db, da, alpha=2.0) - g1 * torch.sin(a) - gravity2
-        rhs2 = u2 - h * da * da - gravity2
-        det = d11 * a3 - d12 * d12
-        return torch.stack([a3 * rhs1 - d12 * rhs2, d11 * rhs2 - d12 * rhs1], -1) / det.unsqueeze(-1)
+    #: :meth:`forward_dynamics` also takes numpy arrays: :class:`RigidBodyTrackingEnv` simulates up to this many
+    #: systems in numpy on the CPU (2-3x torch's speed at every batch in ``benchmarks/perf.py``, "plant step")
+    numpy_max_batch = math.inf
 
-    def _constants(self, like: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """The closed form's constants as 0-dim tensors of ``like``'s dtype (scalar-times-tensor costs a conversion)."""
-        key = (like.dtype, like.device)
+    def forward_dynamics(self, q, qdot, u):
+        """``D^{-1} (u - C qdot - G)`` in closed form (the 2x2 inverse): the simulator's inner loop, 20 calls a step.
+
+        One expression for torch tensors and numpy arrays of one dtype (the result is of the inputs' kind).
+        """
+        xp = np if isinstance(q, np.ndarray) else torch
+        a1, a2, a3, g1, g2 = self._constants(q)
+        a, b, da, db = q[..., 0], q[..., 1], qdot[..., 0], qdot[..., 1]
+        a2cb = a2 * xp.cos(b)
+        d11, d12 = a1 + 2.0 * a2cb, a3 + a2cb
+        h = a2 * xp.sin(b)  # minus the Coriolis factor
+        gravity2 = g2 * xp.sin(a + b)
+        rhs1 = u[..., 0] + h * db * (db + 2.0 * da) - g1 * xp.sin(a) - gravity2
+        rhs2 = u[..., 1] - h * da * da - gravity2
+        det = d11 * a3 - d12 * d12
+        return xp.stack([a3 * rhs1 - d12 * rhs2, d11 * rhs2 - d12 * rhs1], axis=-1) / det[..., None]
+
+    def _constants(self, like) -> tuple:
+        """The closed form's constants as scalars of ``like``'s dtype: 0-dim tensors for a tensor (a Python float
+        times a tensor costs a conversion op), numpy scalars for an array (a float would promote float32)."""
+        key = (like.dtype, getattr(like, "device", None))
         if key not in self._cache:
             m1, m2, l1, lc1, lc2, g = self.m1, self.m2, self.l1, self.lc1, self.lc2, self.g
             a3 = m2 * lc2**2 + self.j2
             values = (m1 * lc1**2 + self.j1 + m2 * l1**2 + a3, m2 * l1 * lc2, a3, (m1 * lc1 + m2 * l1) * g, m2 * lc2 * g)
-            self._cache[key] = tuple(torch.tensor(v, dtype=like.dtype, device=like.device) for v in values)
+            if isinstance(like, np.ndarray):
+                self._cache[key] = tuple(like.dtype.type(v) for v in values)
+            else:
+                self._cache[key] = tuple(torch.tensor(v, dtype=like.dtype, device=like.device) for v in values)
         return self._cache[key]
 
     def terms(self, q, qdot):
@@ -124,6 +143,10 @@ class RigidBodyTrackingEnv(TrackingEnvBase):
         self.substeps = int(substeps)
         self.friction = torch.as_tensor(friction, dtype=self.dtype).expand(self.n_dof).to(self._sim_device, copy=True)
         self._frictionless = bool((self.friction == 0).all())  # skips two ops in each of the 20 evaluations a step
+        # A system whose forward dynamics takes numpy arrays (``numpy_max_batch``, 0 by default) is simulated in numpy
+        # on the CPU: the same arithmetic at about a third of torch's per-op cost (benchmarks/perf.py, "plant step")
+        systems = math.prod(self.batch_size)
+        self._numpy = self._sim_device.type == "cpu" and systems <= getattr(system, "numpy_max_batch", 0)
 
     def _extra_observations(self):
         return {"qddot_true": self.n_dof}
@@ -131,15 +154,25 @@ class RigidBodyTrackingEnv(TrackingEnvBase):
     def _acceleration(self, q, qdot, u):
         if self._frictionless:
             return self.system.forward_dynamics(q, qdot, u)
-        return self.system.forward_dynamics(q, qdot, u - self.friction * qdot)
+        friction = self.friction.numpy() if isinstance(q, np.ndarray) else self.friction
+        return self.system.forward_dynamics(q, qdot, u - friction * qdot)
 
     def _simulate(self, u):
-        # torch.add(x, y, alpha=c) rather than x + c * y: a Python scalar times a float32 tensor costs an extra
+        if not self._numpy:
+            self._q, self._qdot, qddot_true = self._rk4(self._q, self._qdot, u, torch.add)
+            return {"qddot_true": qddot_true}
+        with np.errstate(all="ignore"):  # a diverging system overflows; advance() ends its episode
+            q, v, qddot_true = self._rk4(self._q.numpy(), self._qdot.numpy(), u.detach().numpy(), _axpy)
+        self._q, self._qdot = torch.from_numpy(q), torch.from_numpy(v)
+        return {"qddot_true": torch.from_numpy(qddot_true)}
+
+    def _rk4(self, q, v, u, add):
+        """``substeps`` RK4 steps of ``control_dt / substeps`` under the held ``u``, on tensors (``add`` is
+        ``torch.add``) or arrays; returns the new ``q``, ``qdot`` and the acceleration at the start."""
+        # add(x, y, alpha=c) rather than x + c * y: a Python scalar times a float32 tensor costs an extra
         # conversion op, and this loop runs 20 dynamics evaluations per control step
         h = self.control_dt / self.substeps
-        q, v = self._q, self._qdot
         qddot_true = self._acceleration(q, v, u)
-        add = torch.add
         for i in range(self.substeps):
             k1q, k1v = v, qddot_true if i == 0 else self._acceleration(q, v, u)
             k2q = add(v, k1v, alpha=h / 2)
@@ -150,5 +183,4 @@ class RigidBodyTrackingEnv(TrackingEnvBase):
             k4v = self._acceleration(add(q, k3q, alpha=h), k4q, u)
             q = add(q, add(add(k1q, k4q), add(k2q, k3q), alpha=2.0), alpha=h / 6)
             v = add(v, add(add(k1v, k4v), add(k2v, k3v), alpha=2.0), alpha=h / 6)
-        self._q, self._qdot = q, v
-        return {"qddot_true": qddot_true}
+        return q, v, qddot_true
