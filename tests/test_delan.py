@@ -211,6 +211,7 @@ def test_constructor_errors():
         DeLaN(2, angular=[True])
 
 
+@pytest.mark.slow
 def test_delan_recovers_arm_dynamics():
     """Trained on arm data (exact inverse dynamics at sampled states), DeLaN recovers D, C and G on held-out states."""
     arm = TwoLinkArm()

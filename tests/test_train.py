@@ -229,6 +229,7 @@ def _wrapped_arm(controller):
     return controller.wrap_env(Arm2DOFEnv("quintic", batch_size=4))
 
 
+@pytest.mark.slow
 def test_api_doc_deployment_example_runs(tmp_path, tiny_paper_run):
     """docs/api.md "Deploying the controller": compile and export a trained run's controller, as written there."""
     code = _doc_block("## Deploying the controller")
