@@ -157,7 +157,7 @@ class PlanarArm(LagrangianSystem):
         r"""Absolute angles' ``cs = (cos, sin) [*B, 2, n]``, rates :math:`\dot\theta` and :math:`\bar D(\theta)`."""
         xp = np if isinstance(q, np.ndarray) else torch
         theta, w = q.cumsum(-1), qdot.cumsum(-1)
-        cs = xp.stack([xp.cos(theta), xp.sin(theta)], axis=-2)
+        cs = xp.concatenate([xp.cos(theta)[..., None, :], xp.sin(theta)[..., None, :]], axis=-2)  # numpy's stack: 2x
         return cs, w, beta * (cs.mT @ cs)  # beta_ij (c_i c_j + s_i s_j) = beta_ij cos(theta_i - theta_j)
 
     @staticmethod
