@@ -102,6 +102,9 @@ def main() -> None:
                         help="keep the runs here and reuse finished ones (eval.json present): several processes "
                              "with disjoint --seeds can fill it, then one call with every seed writes the table")
     parser.add_argument("--no-table", action="store_true", help="run the seeds, write nothing (with --runs-dir)")
+    parser.add_argument("--name", default=None,
+                        help="a diagnosis with --extra: its own section, protocol-ENV-NAME, titled with the overrides "
+                             "(the default's table stays the env's)")
     args = parser.parse_args()
     extra = list(args.extra)
     if args.quick:
@@ -109,6 +112,8 @@ def main() -> None:
         extra += ["collector.total_frames=2000", "collector.iterations=2", "algo.updates_per_iteration=20"]
     if args.no_table and args.runs_dir is None:
         parser.error("--no-table keeps nothing without --runs-dir")
+    if (args.name is None) != (not args.extra):
+        parser.error("--name and --extra go together: a table of other settings is a diagnosis, not the env's table")
     root = args.runs_dir / args.env if args.runs_dir else Path(tempfile.mkdtemp(prefix=f"protocol-{args.env}-"))
     env_args = ENV_ARGS.get(args.env, [f"+env={args.env}"])
 
@@ -125,12 +130,13 @@ def main() -> None:
     refs = runs[0]["test_trajectories"]
     table = {row: {ref: {m: [(r["test"] if row == "llearn" else r["ablations"][row])[ref][m] for r in runs]
                          for m in ("rmse", "itae")} for ref in refs} for row in ROWS}
-    section = f"protocol-{args.env}"
+    section = f"protocol-{args.env}" + (f"-{args.name}" if args.name else "")
+    title = f" — a diagnosis, not the default: {' '.join(f'`{o}`' for o in extra)}" if args.name else ""
     data = {"machine": machine(), "date": stamp(), "command": command(), "seeds": args.seeds, "runs": runs,
             "stability": stability}
     first = runs[0]
     lines = [
-        f"## The split protocol: {args.env} ({ISSUE.get(args.env, 'issue 8')})", "",
+        f"## The split protocol: {args.env} ({ISSUE.get(args.env, 'issue 8')}){title}", "",
         f"Command: `{data['command']}` — {data['date']} — {data['machine']}.",
         f"Seeds {args.seeds}; budget {first['samples']} plant steps per run, every one counted: "
         f"{first['identification_steps']} identification, {first['collected']} collected, "

@@ -195,7 +195,8 @@ def test_peer_tables_find_the_steps_to_the_oracle_from_a_cache(tmp_path, monkeyp
 
 
 def test_the_protocol_script_reuses_the_finished_runs_of_its_runs_dir(tmp_path, monkeypatch):
-    """--runs-dir: a seed whose eval.json is there is read, not rerun; only the missing seed trains."""
+    """--runs-dir: a seed whose eval.json is there is read, not rerun; only the missing seed trains. --name with
+    --extra runs other settings (a diagnosis: its own section)."""
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
     import protocol
 
@@ -213,6 +214,13 @@ def test_the_protocol_script_reuses_the_finished_runs_of_its_runs_dir(tmp_path, 
     assert [o[:2] for o in trained] == [["+env=arm2dof", "seed=1"]]
     with pytest.raises(SystemExit):  # --no-table alone would run and keep nothing
         _script(monkeypatch, "protocol", "--env", "arm2dof", "--no-table")
+    # other settings are a diagnosis with a section of its own: --extra only with --name
+    _script(monkeypatch, "protocol", "--env", "arm2dof", "--seeds", "2", "--runs-dir", str(tmp_path), "--no-table",
+            "--name", "sim", "--extra", "algo.loss.acceleration=simulator")
+    assert trained[-1][:2] == ["+env=arm2dof", "seed=2"] and trained[-1][-1] == "algo.loss.acceleration=simulator"
+    for half in (["--extra", "algo.loss.acceleration=simulator"], ["--name", "sim"]):
+        with pytest.raises(SystemExit):
+            _script(monkeypatch, "protocol", "--env", "arm2dof", "--runs-dir", str(tmp_path), "--no-table", *half)
 
 
 def test_the_protocol_table_reports_validation_runaways_after_the_first_iteration(monkeypatch):
