@@ -134,7 +134,7 @@ class PlanarArm(LagrangianSystem):
     # --------------------------------------------------------------- dynamics
     #: :meth:`forward_dynamics` also takes numpy arrays: :class:`~llearn_torchrl.envs.RigidBodyTrackingEnv` simulates
     #: up to this many systems in numpy on the CPU; beyond, torch's batched LU solve wins over numpy's per-matrix one
-    #: (``benchmarks/perf.py``, "plant step": 5 links, 1.6x numpy's speed at 64 systems, 0.7x at 1,024)
+    #: (``benchmarks/perf.py``, "plant step", 5 links: numpy 1.5-1.8x torch's speed at 64 systems, 0.7x at 1,024)
     numpy_max_batch = 256
 
     def _constants(self, like) -> tuple:
