@@ -26,6 +26,9 @@ class LagrangianSystem(torch.nn.Module):
     """
 
     n_dof: int
+    #: the most systems :class:`~llearn_torchrl.envs.RigidBodyTrackingEnv` simulates in numpy on the CPU; nonzero
+    #: only where :meth:`forward_dynamics` also takes numpy arrays (``TwoLinkArm``, ``PlanarArm``)
+    numpy_max_batch: float = 0
 
     def terms(self, q: torch.Tensor, qdot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Return ``(mass_matrix [*B, n, n], coriolis [*B, n, n], gravity [*B, n])``."""
