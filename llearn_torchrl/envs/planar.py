@@ -192,7 +192,8 @@ class PlanarArm(LagrangianSystem):
         One ``n x n`` solve with :math:`\bar D`, no :math:`D = S^\top \bar D S` and no :math:`C` matrix: this is the
         simulator's inner loop, 20 calls a control step. An LU solve rather than a Cholesky: on a busy CPU with more
         than one intra-op thread, ``cholesky_ex`` in this loop stalled for milliseconds a call even on one arm (any
-        batched LAPACK call can there: simulate with ``torch.set_num_threads(1)`` on such machines).
+        batched LAPACK call can there: simulate with ``torch.set_num_threads(1)`` on such machines). Torch tensors or
+        numpy arrays of one dtype, the result of the inputs' kind (``numpy_max_batch``).
         """
         beta, g_mu, _, diff, diff_t = self._constants(q)
         cs, w, D_abs = self._absolute(q, qdot, beta)
