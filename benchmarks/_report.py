@@ -31,16 +31,21 @@ def validation_fitted(run: dict) -> bool:
     return bool(run.get("validation_fitted", run.get("algo") in _FITTING))
 
 
+def compose_config(overrides: list[str]):
+    """The package's training config composed with ``overrides``, as ``python -m llearn_torchrl.train`` composes it."""
+    import llearn_torchrl
+
+    config_dir = str(Path(llearn_torchrl.__file__).parent / "configs")
+    with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
 def run_training(overrides: list[str], out_dir: Path) -> dict:
     """``python -m llearn_torchrl.train <overrides>`` in this process, writing into ``out_dir``."""
-    import llearn_torchrl
     from llearn_torchrl.train import run
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    config_dir = str(Path(llearn_torchrl.__file__).parent / "configs")
-    with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
-        cfg = compose("config", overrides=overrides)
-    return run(cfg, out_dir)
+    return run(compose_config(overrides), out_dir)
 
 
 def geomean(values) -> float:

@@ -16,15 +16,12 @@ yardstick from the true model that no method reads.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import torch
-from _report import command, machine, stamp, write_section
-from hydra import compose, initialize_config_dir
+from _report import command, compose_config, machine, stamp, write_section
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-import llearn_torchrl
 from llearn_torchrl.train import _identification_steps
 from llearn_torchrl.trainers import excite, make_model
 from llearn_torchrl.trainers.identification import excitation_samples
@@ -33,11 +30,6 @@ PLANTS = {"arm2dof": [], "crazyflie": [], "planar n=3": ["env.n_links=3"],
           "planar n=5": ["env.n_links=5", "collector.total_frames=20000"], "iiwa": []}
 # the plants as benchmarks/select_setting.py's --envs labels name them (for the --same-pairs files written here)
 SELECTION_LABELS = {"planar n=3": "planar3", "planar n=5": "planar5"}
-
-
-def _config(env: str, extra: list[str]):
-    with initialize_config_dir(config_dir=str(Path(llearn_torchrl.__file__).parent / "configs"), version_base="1.3"):
-        return compose("config", overrides=[f"+env={env}", *extra])
 
 
 def config_model(cfg, task):
@@ -50,7 +42,7 @@ def config_model(cfg, task):
 def identification_samples(label: str, seed: int):
     """``(cfg, task, (q, qdot, qddot, u))``: plant ``label``'s default config and task, and the samples its default
     run's identification phase fits the scales on (``trainers.identification.excitation_samples``)."""
-    cfg = _config(label.split()[0], PLANTS[label])
+    cfg = compose_config([f"+env={label.split()[0]}", *PLANTS[label]])
     task = instantiate(cfg.env.task)
     systems = int(cfg.env.num_envs)
     env = task.env(cfg.env.train_trajectory, batch_size=systems)
@@ -64,7 +56,7 @@ def identification_samples(label: str, seed: int):
 
 @torch.no_grad()
 def excitation(label: str, seed: int, episode_steps: int = 12) -> dict:
-    cfg = _config(label.split()[0], PLANTS[label])
+    cfg = compose_config([f"+env={label.split()[0]}", *PLANTS[label]])
     task = instantiate(cfg.env.task)
     systems = int(cfg.env.num_envs)
     steps = _identification_steps(cfg, systems)

@@ -32,8 +32,8 @@ import math
 import tempfile
 from pathlib import Path
 
-from _report import command, machine, run_training, stamp, write_section
-from excitation import _config, config_model
+from _report import command, compose_config, machine, run_training, stamp, write_section
+from excitation import config_model
 from hydra.utils import instantiate
 
 ENVS = ("arm2dof", "crazyflie")
@@ -52,7 +52,7 @@ def same_model(spec: str, override: str, values, fixed: list[str]) -> bool:
     _, env, env_overrides = parse_env(spec)
     built = []
     for value in values:
-        cfg = _config(env, [*env_overrides, *fixed, f"{override}={value}"])
+        cfg = compose_config([f"+env={env}", *env_overrides, *fixed, f"{override}={value}"])
         model = config_model(cfg, instantiate(cfg.env.task))
         built.append((model.potential_basis, model.basis_scale,
                       {k: tuple(v.shape) for k, v in model.state_dict().items()}))

@@ -114,12 +114,10 @@ def best_overrides(env: str, method: str) -> tuple[str, ...] | None:
 def defaults(env: str, method: str, keys) -> dict:
     """The shipped config's value of each swept key, for this env and method (what an untuned run uses), and the
     trials' plant-step budget (``collector.total_frames`` of the sweep config)."""
-    from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    with initialize_config_dir(config_dir=str(_report.ROOT / "llearn_torchrl" / "configs"), version_base="1.3"):
-        cfg = compose("config", overrides=[f"+env={env}", *METHODS[method][0]])
-        swept = compose("config", overrides=[f"+env={env}", *METHODS[method][0], f"+sweep={METHODS[method][1]}"])
+    cfg = _report.compose_config([f"+env={env}", *METHODS[method][0]])
+    swept = _report.compose_config([f"+env={env}", *METHODS[method][0], f"+sweep={METHODS[method][1]}"])
     return {key: OmegaConf.select(cfg, key) for key in keys}, int(swept.collector.total_frames)
 
 
