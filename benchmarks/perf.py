@@ -164,6 +164,51 @@ def bench_loss(batches, repeats, compile_variants):
     return rows
 
 
+def bench_training_update(repeats):
+    """One update as the trainer runs it (a replay sample, eq. 12 with ``potential_basis=auto``, backward, fused
+    Adam) with ``DeLaNLoss(compile=False)`` and ``compile=True``, interleaved; and the compiled loss's first update
+    (``algo.loss.compile=auto``'s cost) on an empty compile cache and on the cache that left, with the updates that
+    pay each back."""
+    from torch._inductor.utils import fresh_cache
+
+    from llearn_torchrl.trainers import make_optimizer, make_replay_buffer
+
+    rows = []
+    for n, label in ((2, "the arm"), (5, "a 5-link arm, 243 basis functions")):
+        buffer = make_replay_buffer(100_000, 512)
+        buffer.extend(_random_transitions(n, 20_000))
+
+        def update_step(compiled: bool):
+            model = make_model(n, potential_basis="auto")
+            loss = DeLaNLoss(model, control_dt=1 / 48, compile=compiled)
+            opt = make_optimizer(model, lr=1e-4)
+
+            def step():
+                out = loss(buffer.sample())["loss_delan"]
+                opt.zero_grad(set_to_none=True)
+                out.backward()
+                opt.step()
+            return step
+
+        first = {}
+        with fresh_cache():  # a new process's first compiled update, then another's on the cache the first left
+            for cache in ("empty cache", "warm cache"):
+                torch._dynamo.reset()
+                step = update_step(True)
+                start = time.perf_counter()
+                step()
+                first[cache] = time.perf_counter() - start
+            times = interleaved({"eager": update_step(False), "compile=True": step}, repeats, warmup=5)
+        path = f"DeLaN update in training, n={n} ({label})"
+        for name, t in times.items():
+            rows.append((path, name, 512, t, f"{512 / t:,.0f} samples/s", f"{times['eager'] / t:.2f}x"))
+        saved = times["eager"] - times["compile=True"]
+        for cache, t in first.items():
+            payback = f"paid back after {t / saved:,.0f} updates" if saved > 0 else "never paid back"
+            rows.append((path, f"compile=True, first update, {cache}", 512, t, payback, ""))
+    return rows
+
+
 def bench_controller(repeats, compile_variants):
     rows = []
     for batch in (1, 1024):
@@ -301,6 +346,8 @@ def main() -> None:
     ns, batches = ((2, 7), (512,)) if args.quick else ((2, 3, 7), (512, 4096))
     rows = bench_loss([512] if args.quick else [512, 4096], repeats, compile_variants=not args.quick)
     rows += bench_loss_scaling(ns, batches, repeats)
+    if not args.quick:
+        rows += bench_training_update(repeats * 2)
     rows += bench_controller(repeats * 4, compile_variants=not args.quick)
     rows += bench_controller_n(7, repeats * 4, compile_variants=not args.quick)
     rows += bench_plant(repeats)

@@ -41,6 +41,7 @@ from llearn_torchrl.objectives.delan_loss import DeLaNLoss
 from llearn_torchrl.plotting import plot_suite, plot_tracking
 from llearn_torchrl.stability import stability_report
 from llearn_torchrl.trainers.factories import (
+    compile_loss,
     make_collector,
     make_controller,
     make_logger,
@@ -384,10 +385,6 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
                                    total_frames=frames - done, num_workers=workers)
         collector.set_seed(cfg.seed)
     optimizer = make_optimizer(model, lr=algo.optim.lr, weight_decay=algo.optim.weight_decay)
-    loss = DeLaNLoss(model, control_dt=test_env.control_dt, force_scale=1.0 if force is None else force,
-                     **_plain(algo.loss)).to(device)
-    # train on the force actually applied (after actuator saturation), which every shipped env reports
-    loss.set_keys(action=("next", "u_applied"))
     excitation = None
     if identification:
         excite_env = task.env(roles["train"], batch_size=systems, **collect_kwargs)
@@ -397,12 +394,19 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
     per_round = int(cfg.env.paper.updates_per_iteration if paper else algo.updates_per_iteration)
     refit = "continue" if paper else str(algo.get("refit", "continue"))
     chunks = 1 if paper else int(algo.get("max_update_chunks", 1))
+    loss_settings = _plain(algo.loss)
+    planned = (iterations + (1 if identification else 0)) * per_round
+    loss_settings["compile"] = compile_loss(loss_settings.get("compile", False), planned)
+    loss = DeLaNLoss(model, control_dt=test_env.control_dt, force_scale=1.0 if force is None else force,
+                     **loss_settings).to(device)
+    # train on the force actually applied (after actuator saturation), which every shipped env reports
+    loss.set_keys(action=("next", "u_applied"))
     schedule = partial(make_lr_scheduler, warmup_updates=algo.optim.warmup_updates,
                        final_fraction=algo.optim.final_lr_fraction)
     # one schedule over the run's rounds, or (a round that starts its fit afresh) over one round's most updates, as
     # refit=fallback's refits from the initial weights have too
     round_updates = chunks * per_round
-    updates = round_updates if refit in AFRESH else (iterations + (1 if identification else 0)) * per_round
+    updates = round_updates if refit in AFRESH else planned
     trainer = LLearningTrainer(
         collector=collector, loss_module=loss,
         replay_buffer=make_replay_buffer(algo.buffer_size, algo.batch_size, device=device),
@@ -571,7 +575,7 @@ def _save_rollout(result, names, out_dir: Path) -> None:
 _SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "validation_fitted", "iterations", "iteration",
                  "updates", "refit", "collected",
                  "validation_steps", "identification_steps", "selected_iteration", "excitation_sigma",
-                 "extra_update_chunks", "fallback_refits", "fallback_kept", "validation_history",
+                 "extra_update_chunks", "fallback_refits", "fallback_kept", "validation_history", "loss_compile",
                  # algo=sysid / adaptive (llearn_torchrl/baselines): the fit and the adaptation rate chosen
                  "parameters", "least_squares_physical", "fit_relative_residual", "fit_rank", "adaptation_rate",
                  "validation_rates",

@@ -94,3 +94,59 @@ def test_bad_input_is_reported_by_key():
         loss(_batch().exclude("q"))
     with pytest.raises(ValueError, match="unknown method"):
         DeLaNLoss(DeLaN(2), control_dt=1 / 48, method="magic")
+
+
+def _compiled_and_eager(compile):
+    torch.manual_seed(0)
+    eager = DeLaN(2, hidden_sizes=(8,), potential_basis="multilinear")
+    compiled = DeLaN(2, hidden_sizes=(8,), potential_basis="multilinear")
+    compiled.load_state_dict(eager.state_dict())
+    with torch.no_grad():
+        compiled.potential_weights.normal_()
+        eager.potential_weights.copy_(compiled.potential_weights)
+    return (DeLaNLoss(eager, control_dt=1 / 48), DeLaNLoss(compiled, control_dt=1 / 48, compile=compile))
+
+
+def test_the_compiled_loss_gives_the_eager_loss_and_gradients():
+    """``compile=<backend>`` traces the model's part into one graph (``aot_eager``: dynamo and AOT autograd without
+    inductor's C++ build, which costs CI half a minute) and gives the eager figures and parameter gradients."""
+    import torch._dynamo.utils
+
+    eager, compiled = _compiled_and_eager("aot_eager")
+    graphs = torch._dynamo.utils.counters["stats"]["unique_graphs"]
+    data = _batch(32)
+    for _ in range(2):  # the second call runs the graph the first compiled
+        out_e, out_c = eager(data), compiled(data)
+        for key in out_e.keys():
+            torch.testing.assert_close(out_c[key], out_e[key], rtol=1e-5, atol=1e-6)
+        eager.model.zero_grad()
+        compiled.model.zero_grad()
+        out_e["loss_delan"].backward()
+        out_c["loss_delan"].backward()
+        for (name, p_e), p_c in zip(eager.model.named_parameters(), compiled.model.parameters()):
+            torch.testing.assert_close(p_c.grad, p_e.grad, rtol=1e-4, atol=1e-6, msg=name)
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == graphs + 1
+    assert compiled.compile == "aot_eager"
+    with pytest.raises(KeyError, match="'action'"):  # the input checks stay eager
+        compiled(data.exclude("action"))
+
+
+def test_a_failing_compiler_falls_back_to_eager_with_a_warning():
+    import torch._dynamo
+
+    def failing(gm, example_inputs):
+        raise RuntimeError("no C++ compiler here")
+
+    torch._dynamo.register_backend(failing, name="llearn_test_failing")
+    eager, compiled = _compiled_and_eager("llearn_test_failing")
+    data = _batch()
+    with pytest.warns(RuntimeWarning, match="torch.compile failed.*no C\\+\\+ compiler.*runs eagerly"):
+        out = compiled(data)
+    assert compiled.compile is False
+    torch.testing.assert_close(out["loss_delan"], eager(data)["loss_delan"])
+
+
+@pytest.mark.parametrize("value", [1, "no_such_backend"])
+def test_a_bad_compile_setting_is_refused(value):
+    with pytest.raises(ValueError, match="compile"):
+        DeLaNLoss(DeLaN(2), control_dt=1 / 48, compile=value)

@@ -92,6 +92,19 @@ def test_modelfree_run_identifies_its_gains_and_counts_the_steps(tmp_path):
 
 
 @pytest.mark.slow
+def test_the_loss_compile_setting_reaches_the_run_and_auto_keeps_a_short_run_eager(tmp_path):
+    """``algo.loss.compile`` names the DeLaN loss's backend (``aot_eager``: no C++ build on CI), eval.json says what
+    the run used, and ``auto`` leaves a run that plans few updates eager (the rule: ``compile_loss``'s doctest)."""
+    common = ["+env=arm2dof", *SPLIT, "collector.iterations=1", "env.test_trajectories=[quintic]", "algo.ablations=[]",
+              "logger=none", "plot=false"]
+    compiled = _run(tmp_path / "compiled", *common, "algo.loss.compile=aot_eager")
+    short = _run(tmp_path / "auto", *common)
+    assert compiled["loss_compile"] == "aot_eager" and short["loss_compile"] is False
+    assert json.loads((tmp_path / "compiled" / "eval.json").read_text())["loss_compile"] == "aot_eager"
+    assert compiled["updates"] == short["updates"] > 0
+    assert math.isclose(compiled["rmse"], short["rmse"], rel_tol=1e-2)
+
+
 def test_invalid_configuration_is_one_clear_message(tmp_path):
     proc = _train(tmp_path, "+env=arm2dof", "env.test_trajectories=[zigzag]", "logger=none", check=False)
     assert proc.returncode != 0

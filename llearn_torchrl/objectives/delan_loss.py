@@ -2,6 +2,7 @@ r"""The DeLaN training loss of eq. (12): the inverse model's force against the f
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -34,6 +35,12 @@ class DeLaNLoss(LossModule):
         loss_function: ``"l2"`` (the Euclidean norm of eq. 12) or ``"mse"`` (its square).
         force_scale: per-coordinate scale dividing the force error, so coordinates with different units weigh alike.
         reduction: ``"mean"``, ``"sum"`` or ``"none"``.
+        compile: ``True`` runs the model's part of the loss (from the samples to the loss and its diagnostics, and
+            so its backward pass) under ``torch.compile`` (``dynamic=False``: one graph per batch shape); a string
+            names the ``torch.compile`` backend (``True`` is ``"inductor"``). The input checks stay eager, so a bad
+            batch fails as it does without. Where the compiler itself fails (no C++ compiler, say), a warning says
+            so and the loss runs eagerly from then on. The figures agree with the eager loss's to float32 rounding,
+            not bit for bit (fused kernels round differently).
 
     Examples:
         >>> import torch
@@ -83,6 +90,7 @@ class DeLaNLoss(LossModule):
         loss_function: str = "l2",
         force_scale: float | torch.Tensor = 1.0,
         reduction: str = "mean",
+        compile: bool | str = False,
     ) -> None:
         super().__init__()
         if method not in ("structured", "hessian"):
@@ -101,6 +109,17 @@ class DeLaNLoss(LossModule):
         self.control_dt = float(control_dt)
         self.method, self.acceleration, self.loss_function, self.reduction = method, acceleration, loss_function, reduction
         self.register_buffer("force_scale", torch.as_tensor(force_scale, dtype=torch.float32).expand(model.n_dof).clone())
+        if isinstance(compile, str):
+            from torch._dynamo import list_backends
+
+            backends = list_backends(exclude_tags=())
+            if compile not in backends:
+                raise ValueError(f"DeLaNLoss: compile={compile!r} is not a torch.compile backend; expected a bool or "
+                                 f"one of {backends}.")
+        elif not isinstance(compile, bool):
+            raise ValueError(f"DeLaNLoss: compile must be a bool or a torch.compile backend's name, got {compile!r}.")
+        self.compile = compile
+        self._compiled = None  # built on the first call, so a loss that is never called compiles nothing
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -141,7 +160,26 @@ class DeLaNLoss(LossModule):
 
     def loss_delan(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The eq. (12) loss and its detached diagnostics."""
-        q, qdot, qddot, u = self.samples(tensordict)
+        samples = self.samples(tensordict)
+        if self.compile:
+            from torch._dynamo.exc import BackendCompilerFailed  # (inductor's own errors derive from it)
+
+            if self._compiled is None:
+                backend = "inductor" if self.compile is True else self.compile
+                self._compiled = torch.compile(self.from_samples, dynamic=False, backend=backend)
+            try:
+                return self._compiled(*samples)
+            except BackendCompilerFailed as err:
+                cause = getattr(err, "inner_exception", None) or err
+                reason = (str(cause).splitlines() or [""])[0]
+                warnings.warn(f"DeLaNLoss: torch.compile failed ({type(cause).__name__}: {reason}); the loss runs "
+                              "eagerly from here on (compile=False).", RuntimeWarning, stacklevel=2)
+                self.compile, self._compiled = False, None
+        return self.from_samples(*samples)
+
+    def from_samples(self, q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor,
+                     u: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The eq. (12) loss and its diagnostics on samples ``(q, qdot, qddot, u)`` (:meth:`samples`), unchecked."""
         u_hat = self.model.inverse_dynamics(q, qdot, qddot, method=self.method)
         scale = self.force_scale.to(u.dtype)
         err = (u_hat - u) / scale

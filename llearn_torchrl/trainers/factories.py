@@ -153,6 +153,29 @@ def replay_buffer_rows(state: dict) -> TensorDict:
     return TensorDict({tuple(k.split(".")): v[:length] for k, v in flat.items()}, batch_size=[length])
 
 
+# algo.loss.compile=auto compiles the DeLaN loss of a run that plans at least this many updates (every default run of
+# protocol=split plans 6,000, the paper's 2,000). The first compiled update costs about 35 s on an empty compile cache
+# on the 2-core machine, 1-1.5 s on the cache a previous run left, and each update then takes about 1/1.5 of its eager
+# time (docs/results.md, perf's "DeLaN update in training" rows, which also give the updates that pay it back)
+COMPILE_MIN_UPDATES = 4000
+
+
+def compile_loss(setting: bool | str, planned_updates: int) -> bool | str:
+    """Resolve ``algo.loss.compile`` for :class:`~llearn_torchrl.objectives.DeLaNLoss`: ``true`` / ``false`` or a
+    backend's name as given, ``"auto"`` true where the run plans at least :data:`COMPILE_MIN_UPDATES` updates (its
+    rounds times ``updates_per_iteration``, before any extra chunk).
+
+    Examples:
+        >>> compile_loss("auto", 6000), compile_loss("auto", 2000), compile_loss(False, 6000)
+        (True, False, False)
+    """
+    if setting == "auto":
+        return int(planned_updates) >= COMPILE_MIN_UPDATES
+    if isinstance(setting, bool) or (isinstance(setting, str) and setting):
+        return setting
+    raise ValueError(f"algo.loss.compile: expected true, false, 'auto' or a torch.compile backend, got {setting!r}.")
+
+
 def make_optimizer(model: torch.nn.Module, *, lr: float, weight_decay: float = 0.0) -> torch.optim.Optimizer:
     """Adam; the fused kernel where the parameters allow it (a few ops per step instead of ~10 per tensor)."""
     params = list(model.parameters())

@@ -611,6 +611,8 @@ class LLearningTrainer:
             "iterations": self.iteration, "updates": self.updates, "refit": self.refit,
             "extra_update_chunks": self.extra_update_chunks, "fallback_refits": self.fallback_refits,
             "fallback_kept": self.fallback_kept, "selected_iteration": self.best["iteration"],
+            # the loss's torch.compile setting at the end (False after a compile failure fell back to eager)
+            "loss_compile": getattr(self.loss_module, "compile", False),
             # issue 8's "no runaway": the mean validation RMSE of every iteration (inf where a rollout diverged)
             "validation_history": [float(h["rmse"]) for h in self.history],
             "train_time_s": times.get("collect", 0.0) + times.get("train", 0.0),

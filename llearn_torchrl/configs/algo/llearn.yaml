@@ -19,6 +19,9 @@ loss:                    # DeLaNLoss, eq. (12)
                          # literally: torch.func Hessians of L); the tests prove both give the same value
   acceleration: finite_difference  # finite_difference | simulator (labelled ablation)
   loss_function: l2      # l2 (eq. 12) | mse
+  compile: auto          # torch.compile the loss and its backward pass: true | false | a backend's name | auto
+                         # (where the run plans at least trainers.factories.COMPILE_MIN_UPDATES updates; the cost and
+                         # the saving: docs/performance.md). Falls back to eager, with a warning, where it fails
 optim:
   lr: 0.01               # Adam; chosen on validation, unused seeds, with the fit tolerance (docs/results.md,
                          # lr-tolerance-selection; 0.003 before, kept by lr-selection under a fixed update count)
