@@ -36,14 +36,15 @@ def _buffer(trainer: dict) -> TensorDict:
                        "next": {"q": rows["next", "q"], "qdot": rows["next", "qdot"]}}, batch_size=rows.batch_size)
 
 
-def _loss(controller, trainer: dict) -> DeLaNLoss:
+def _loss(controller, trainer: dict, compile: bool = False) -> DeLaNLoss:
     """The trainer's loss on ``controller``'s model: finite-difference accelerations, the run's force scale."""
     return DeLaNLoss(controller.model, control_dt=controller.control_dt,
-                     force_scale=torch.tensor(trainer["scales"]["force_scale"]))
+                     force_scale=torch.tensor(trainer["scales"]["force_scale"]), compile=compile)
 
 
-def _fit(controller, data: TensorDict, trainer: dict, algo: dict, updates: int, seed: int) -> float:
-    loss = _loss(controller, trainer)
+def _fit(controller, data: TensorDict, trainer: dict, algo: dict, updates: int, seed: int,
+         compile: bool = False) -> float:
+    loss = _loss(controller, trainer, compile)
     optimizer = make_optimizer(controller.model, lr=algo["optim"]["lr"])
     schedule = make_lr_scheduler(optimizer, total_updates=updates, warmup_updates=algo["optim"]["warmup_updates"],
                                  final_fraction=algo["optim"]["final_lr_fraction"])

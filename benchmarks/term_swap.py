@@ -71,7 +71,7 @@ def _force_error(controller, data, trainer: dict, batches: int = 20, batch_size:
     return sum(errors) / batches
 
 
-def diagnose(run: Path, seeds: list[int], refits: list[tuple[float, int]], swaps=SWAPS,
+def diagnose(run: Path, seeds: list[int], refits: list[tuple[float, int]], swaps=SWAPS, compile: bool = False,
              spline_duration: float = 15.0) -> list[dict]:
     state = torch.load(run / "state.pt", weights_only=False, map_location="cpu")
     trainer, config = state["trainer"], state["config"]
@@ -93,7 +93,7 @@ def diagnose(run: Path, seeds: list[int], refits: list[tuple[float, int]], swaps
         refit = copy.deepcopy(kept)
         algo = copy.deepcopy(config["algo"])
         algo["optim"]["lr"] = lr
-        _fit(refit, data, trainer, algo, updates, seed=0)
+        _fit(refit, data, trainer, algo, updates, seed=0, compile=compile)
         error = _force_error(refit, data, trainer)
         models.append((f"learned, refitted warm: {updates} updates at lr {lr:g}", refit.model, error))
     rows = []
@@ -140,6 +140,8 @@ def main() -> None:
     parser.add_argument("--swaps", nargs="*", default=[t for t in SWAPS if t], choices=[t for t in SWAPS if t],
                         help="the hybrid rows beside the learned model's (the true model's terms in each)")
     parser.add_argument("--duration", type=float, default=15.0, help="each spline's length (s), the suite's 15")
+    parser.add_argument("--compile", action="store_true",
+                        help="run the refits' loss under torch.compile (DeLaNLoss(compile=True)): long refits")
     parser.add_argument("--write", action="store_true", help="write the table to docs/results.md")
     parser.add_argument("--section", default="term-swap", help="the section --write fills")
     args = parser.parse_args()
@@ -152,7 +154,7 @@ def main() -> None:
         except ValueError:
             parser.error(f"--refit: expected LR:UPDATES such as 0.001:12000, got {spec!r}")
     rows = [row for run in args.runs for row in diagnose(run, args.seeds, refits, swaps=("", *args.swaps),
-                                                          spline_duration=args.duration)]
+                                                          spline_duration=args.duration, compile=args.compile)]
     text = render(rows, args.seeds)
     print(text)
     if args.write:
