@@ -154,8 +154,8 @@ def replay_buffer_rows(state: dict) -> TensorDict:
 
 
 # algo.loss.compile=auto compiles the DeLaN loss of a run that plans at least this many updates (every default run of
-# protocol=split plans 6,000, the paper's 2,000). The first compiled update costs about 35 s on an empty compile cache
-# on the 2-core machine, 1-1.5 s on the cache a previous run left, and each update then takes about 1/1.5 of its eager
+# protocol=split plans 6,000, the paper's 2,000). The first compiled update costs 24-35 s on an empty compile cache
+# on the 2-core machine, 0.9-1.5 s on the cache a previous run left, and each update then takes about 1/1.5 of its eager
 # time (docs/results.md, perf's "DeLaN update in training" rows, which also give the updates that pay it back)
 COMPILE_MIN_UPDATES = 4000
 
