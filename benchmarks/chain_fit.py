@@ -35,12 +35,14 @@ NOISE_SHAPES = ("force", "inertia")
 
 
 @torch.no_grad()
-def collect(n: int, shape: str, *, members: int = 8, steps: int = 1250, fraction: float = 0.15, seed: int = 0):
-    """The true model's closed loop on ``random_sine`` with noise of ``shape``; returns the kept transitions."""
-    task = make_task("planar", {"n_links": n, "masses": 1.0, "lengths": 0.7})
-    env = task.env("random_sine", batch_size=members, max_tracking_error=1.0)
+def closed_loop(task, family: str, shape: str, *, members: int = 8, steps: int = 1250, fraction: float = 0.15,
+                seed: int = 0):
+    """The true model's closed loop on ``task``'s reference ``family`` with noise of ``shape``: ``(rollout, env)``,
+    the rollout ``[members, steps]`` (episodes that lose track end, and their transitions read ``terminated``)."""
+    env = task.env(family, batch_size=members, max_tracking_error=1.0)
     env.set_seed(seed)
     arm, limit = env.system, env.action_high.double()
+    n = arm.n_dof
     controller = LyapunovController(arm, **lyapunov_gains(arm, torch.zeros(1, n, dtype=torch.float64), env.control_dt))
     accel = inertia_noise_scale(arm, torch.zeros(1, n, dtype=torch.float64), limit, fraction)
     generator = torch.Generator().manual_seed(seed)
@@ -56,8 +58,14 @@ def collect(n: int, shape: str, *, members: int = 8, steps: int = 1250, fraction
         td["action"] = torch.maximum(torch.minimum(u + noise, env.action_high), env.action_low)
         return td
 
-    rollout = controller.wrap_env(env).rollout(steps, policy=policy, break_when_any_done=False)
-    data = dataset_from_rollout(rollout, env.control_dt, system=arm)
+    return controller.wrap_env(env).rollout(steps, policy=policy, break_when_any_done=False), env
+
+
+def collect(n: int, shape: str, *, members: int = 8, steps: int = 1250, fraction: float = 0.15, seed: int = 0):
+    """The true model's closed loop on ``random_sine`` with noise of ``shape``; returns the kept transitions."""
+    task = make_task("planar", {"n_links": n, "masses": 1.0, "lengths": 0.7})
+    rollout, env = closed_loop(task, "random_sine", shape, members=members, steps=steps, fraction=fraction, seed=seed)
+    data = dataset_from_rollout(rollout, env.control_dt, system=env.system)
     kept = (~rollout["next", "terminated"].reshape(-1)).nonzero().squeeze(-1).numpy()
     return data.select(kept)
 

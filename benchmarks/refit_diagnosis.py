@@ -42,6 +42,19 @@ def _loss(controller, trainer: dict, compile: bool = False) -> DeLaNLoss:
                      force_scale=torch.tensor(trainer["scales"]["force_scale"]), compile=compile)
 
 
+def fresh_copy(kept, seed: int = 0):
+    """A copy of ``kept`` (a controller on a DeLaN) with its networks' weights drawn afresh and its basis's zeroed,
+    the identification's units and inertia prior kept: the run's model as its first round started it."""
+    controller = copy.deepcopy(kept)
+    torch.manual_seed(seed)
+    for module in controller.model.modules():
+        if isinstance(module, torch.nn.Linear):
+            module.reset_parameters()
+    if getattr(controller.model, "potential_basis", None) is not None:  # a basis's weights start at zero
+        torch.nn.init.zeros_(controller.model.potential_weights)
+    return controller
+
+
 def _fit(controller, data: TensorDict, trainer: dict, algo: dict, updates: int, seed: int,
          compile: bool = False) -> float:
     loss = _loss(controller, trainer, compile)
@@ -75,14 +88,7 @@ def diagnose(run: Path, updates: int, seed: int = 0) -> list[dict]:
              "force_relative_error": last.get("force_relative_error"),
              "validation_rmse": evaluate_suite(kept.wrap_env(validation), kept).mean("rmse"), "wall_s": 0.0}]
     for start in ("fresh", "warm"):
-        controller = copy.deepcopy(kept)
-        if start == "fresh":
-            torch.manual_seed(seed)
-            for module in controller.model.modules():
-                if isinstance(module, torch.nn.Linear):
-                    module.reset_parameters()
-            if getattr(controller.model, "potential_basis", None) is not None:  # a basis's weights start at zero
-                torch.nn.init.zeros_(controller.model.potential_weights)
+        controller = fresh_copy(kept, seed) if start == "fresh" else copy.deepcopy(kept)
         started = time.perf_counter()
         relative = _fit(controller, data, trainer, config["algo"], updates, seed)
         rows.append({"run": str(run), "model": f"{start} refit of its buffer", "updates": updates,

@@ -68,7 +68,8 @@ def test_every_shipped_task_names_its_references_and_builds_its_envs(name):
 def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
     """With the options beyond the paper for chains (inertia-shaped noise, a learned energy factor, the multilinear
     potential basis) switched on; the same run then goes through benchmarks/refit_diagnosis.py (its buffer refitted
-    fresh and warm, each model scored on the run's validation references with its gains)."""
+    fresh and warm, each model scored on the run's validation references with its gains), benchmarks/term_swap.py and
+    benchmarks/buffer_fit.py (fresh fits on the buffer's slices, whose row counts must match the run's own counts)."""
     result = run_in_process(tmp_path, "+env=planar", "env.n_links=3", "collector.total_frames=1500", "collector.iterations=2",
                             "algo.updates_per_iteration=20", "env.test_trajectories=[fast_sine]",
                             "algo.noise_shape=inertia", "algo.model.learn_energy_scale=true",
@@ -110,6 +111,24 @@ def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
     assert everything["ratios"]["spline_7"] == pytest.approx(1.0, rel=1e-3)  # every term the true model's: the oracle
     assert learned["ratios"]["spline_7"] > 0 and learned["fit_error"] > 0 and refit["fit_error"] > 0
     assert refit["gravity_error"] != learned["gravity_error"]  # the refit changed the model it scores
+    # benchmarks/buffer_fit.py: fresh fits on the buffer's slices and on the true model's closed loop
+    import buffer_fit
+
+    kept_row, *fits = buffer_fit.diagnose(tmp_path, updates=[3], seeds=[7], spline_duration=6.0)
+    assert [r["model"] for r in fits] == ["fresh fit on whole buffer", "fresh fit on without the identification",
+                                          "fresh fit on without the identification and iteration 1",
+                                          f"fresh fit on {buffer_fit.TRUE_LOOP}"]
+    whole, no_id, late, true_loop = (r["rows"] for r in fits)
+    assert whole == result["transitions_stored"] and 0 < true_loop <= whole
+    iteration_diverged = sum(h["diverged"] for h in trainer["history"])
+    assert whole - no_id == result["identification_steps"] - (result["diverged_transitions"] - iteration_diverged)
+    assert 0 < late < no_id < whole
+    # the kept row scores the kept model on the same batches as term_swap's learned row
+    assert kept_row["updates"] == result["updates"] and all(r["updates"] == 3 for r in fits)
+    assert kept_row["force_error"]["whole buffer"] == pytest.approx(learned["fit_error"])
+    assert kept_row["ratios"]["spline_7"] == pytest.approx(learned["ratios"]["spline_7"])
+    table = buffer_fit.render([kept_row, *fits], seeds=[7]).splitlines()
+    assert sum(line.startswith(f"| `{tmp_path.name}`") for line in table) == 5 and "force error: whole buffer" in table[4]
 
 
 @pytest.mark.slow

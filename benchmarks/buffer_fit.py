@@ -1,0 +1,144 @@
+"""Issue 8's diagnosis of which data limit a run's fit: slices of its replay buffer, and the true model's own data.
+
+    python benchmarks/buffer_fit.py RUN_DIR [RUN_DIR ...] --updates 4000 [20000 ...] [--compile] [--write]
+
+For each finished L-Learning run (``checkpoint.pt``, ``state.pt`` with the replay buffer), the run's DeLaN as its
+first round started it (:func:`refit_diagnosis.fresh_copy`: fresh weights, the identification's units and prior) is
+fitted with the trainer's loss (finite differences, the run's force scale and learning rate; ``--compile`` runs it
+under ``torch.compile``), once per ``--updates`` budget, on each of these data sets:
+
+* the whole buffer, as the run's last round saw it;
+* the buffer without the identification's open-loop excitation (its first rows);
+* the buffer without the identification and without iteration 1 (the rounds whose model already tracked);
+* the true model's closed loop on the run's training family, as many rows: the gain rule's gains on the true model,
+  inertia-shaped noise at ``algo.noise_fraction`` of the limits (:func:`chain_fit.closed_loop`). The true model is
+  the data source of a diagnosis here, never a method's input.
+
+Every fit is then scored by the loss's relative RMS force error on each data set (20 random batches), and by
+tracking: its model under the run's final gains on fresh splines drawn like the suite's ``spline`` (seeds
+``--seeds``; no test reference is read), RMSE over the true model's under the same gains. ``--write`` puts the
+table into section ``buffer-fit`` of docs/results.md.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import torch
+from _report import command, geomean, machine, stamp, write_section
+from chain_fit import closed_loop
+from refit_diagnosis import _buffer, _fit, fresh_copy
+from tensordict import TensorDict
+from term_swap import _force_error, _score
+
+from llearn_torchrl.checkpoint import load_controller
+from llearn_torchrl.envs.registry import make_task
+
+TRUE_LOOP = "the true model's closed loop"
+
+
+def slices(trainer: dict, config: dict) -> dict[str, TensorDict]:
+    """The run's buffer, whole and without its first rows: the identification's, then iteration 1's too."""
+    if config["algo"].get("store_validation"):
+        raise ValueError("buffer_fit: the run stored its validation rollouts (algo.store_validation=true), so its "
+                         "buffer's rows cannot be told apart by round; expected a run with store_validation=false.")
+    data, history = _buffer(trainer), trainer["history"]
+    stored = [h["collected"] - (history[i - 1]["collected"] if i else 0) - h["diverged"] for i, h in enumerate(history)]
+    identification = len(data) - sum(stored)
+    if identification < 0 or not stored:
+        raise ValueError(f"buffer_fit: the buffer's {len(data)} rows do not match the history's {sum(stored)} "
+                         "collected and stored ones; expected a finished run's state.pt.")
+    return {"whole buffer": data, "without the identification": data[identification:],
+            "without the identification and iteration 1": data[identification + stored[0]:]}
+
+
+def true_loop(task, rows: int, family: str, fraction: float, members: int = 8, seed: int = 0) -> TensorDict:
+    """The true model's closed loop as the trainer's loss reads a buffer: ``rows`` transitions, lost tracks dropped."""
+    rollout, _ = closed_loop(task, family, "inertia", members=members, steps=-(-rows // members),
+                             fraction=fraction, seed=seed)
+    r = rollout.reshape(-1)
+    r = r[~r["next", "terminated"].reshape(-1)][:rows]
+    return TensorDict({"q": r["q"], "qdot": r["qdot"], "action": r["next", "u_applied"],
+                       "next": {"q": r["next", "q"], "qdot": r["next", "qdot"]}}, batch_size=r.batch_size)
+
+
+def diagnose(run: Path, updates: list[int], seeds: list[int], spline_duration: float = 15.0,
+             compile: bool = False) -> list[dict]:
+    state = torch.load(run / "state.pt", weights_only=False, map_location="cpu")
+    trainer, config = state["trainer"], state["config"]
+    env_cfg = config["env"]
+    task = make_task(env_cfg["name"], {k: v for k, v in env_cfg["task"].items() if k != "_target_"})
+    kept, _ = load_controller(run / "checkpoint.pt")
+    sets = slices(trainer, config)
+    sets[TRUE_LOOP] = true_loop(task, len(sets["whole buffer"]), env_cfg["train_trajectory"],
+                                float(config["algo"]["noise_fraction"]))
+    references = {f"spline_{s}": task.reference("spline", spline_seed=s, spline_duration=spline_duration)
+                  for s in seeds}
+    gains = kept.gains()
+    oracle = _score(task, references, task.true_model(), gains)
+
+    def row(label, controller, rows, budget, wall):
+        rmse = _score(task, references, controller.model, gains)
+        ratios = {name: rmse[name] / oracle[name] for name in references}
+        out = {"run": str(run), "env": env_cfg["name"], "model": label, "rows": rows, "updates": budget, "ratios": ratios,
+               "geomean": geomean(ratios.values()), "wall_s": wall,
+               "force_error": {name: _force_error(controller, data, trainer) for name, data in sets.items()}}
+        print(f"{run.name}: {label}: ratio {out['geomean']:.3g}, force errors "
+              f"{ {k: round(v, 4) for k, v in out['force_error'].items()} }", flush=True)
+        return out
+
+    rows = [row("kept (the run's own fit)", kept, None, int(trainer["updates"]), 0.0)]
+    for budget in updates:
+        for name, data in sets.items():
+            controller, started = fresh_copy(kept), time.perf_counter()
+            _fit(controller, data, trainer, config["algo"], budget, seed=0, compile=compile)
+            rows.append(row(f"fresh fit on {name}", controller, len(data), budget, time.perf_counter() - started))
+    return rows
+
+
+def render(rows: list[dict], seeds: list[int]) -> str:
+    names = [f"spline_{s}" for s in seeds]
+    sets = list(rows[0]["force_error"])
+    lines = [
+        "## Which data limit a run's fit? Its buffer's slices and the true model's own data (issue 8)", "",
+        f"Command: `{command()}` — {stamp()} — {machine()}. Finished runs (their directories named in the command, "
+        f"scratch space not kept). Each *fresh fit* row is the run's DeLaN as its first round started it, fitted "
+        "with the trainer's loss, as many updates as the row says, on one data set: the run's whole replay buffer, the buffer "
+        "without the identification's open-loop excitation, without that and iteration 1, or the true model's closed "
+        "loop on the run's training family with inertia-shaped noise at the run's noise fraction, as many rows (a "
+        "diagnosis's data source only). Force error: the loss's relative RMS force error on 20 random batches of "
+        "each data set. Ratio: RMSE over the true model's under the run's final gains on fresh splines drawn like "
+        f"the suite's `spline` (seeds {seeds}; no test reference is read).", "",
+        f"| run | model | rows | updates | {' | '.join(f'force error: {s}' for s in sets)} | {' | '.join(names)} | geo. mean |",
+        "|---|---|---|---|" + "---|" * (len(sets) + len(names) + 1),
+    ]
+    for r in rows:
+        lines.append(f"| `{Path(r['run']).name}` ({r['env']}) | {r['model']} | {r['rows'] or '-'} | {r['updates']} | "
+                     f"{' | '.join(format(r['force_error'][s], '.3g') for s in sets)} | "
+                     f"{' | '.join(format(r['ratios'][n], '.3g') for n in names)} | {r['geomean']:.3g} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", type=Path, nargs="+")
+    parser.add_argument("--updates", type=int, nargs="+", default=[4000], help="the fits' budgets, one row each")
+    parser.add_argument("--compile", action="store_true",
+                        help="run the fits' loss under torch.compile (DeLaNLoss(compile=True)): long fits")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[201, 202, 203, 204, 205])
+    parser.add_argument("--duration", type=float, default=15.0, help="each spline's length (s), the suite's 15")
+    parser.add_argument("--write", action="store_true", help="write the table to docs/results.md")
+    parser.add_argument("--section", default="buffer-fit", help="the section --write fills")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    rows = [row for run in args.runs for row in diagnose(run, args.updates, args.seeds, args.duration, args.compile)]
+    text = render(rows, args.seeds)
+    print(text)
+    if args.write:
+        write_section(args.section, text, {"rows": rows, "updates": args.updates, "seeds": args.seeds,
+                                           "date": stamp(), "machine": machine()})
+
+
+if __name__ == "__main__":
+    main()
