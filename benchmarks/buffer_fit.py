@@ -14,10 +14,12 @@ under ``torch.compile``), once per ``--updates`` budget, on each of these data s
   inertia-shaped noise at ``algo.noise_fraction`` of the limits (:func:`chain_fit.closed_loop`). The true model is
   the data source of a diagnosis here, never a method's input.
 
-Every fit is then scored by the loss's relative RMS force error on each data set (20 random batches), and by
-tracking: its model under the run's final gains on fresh splines drawn like the suite's ``spline`` (seeds
-``--seeds``; no test reference is read), RMSE over the true model's under the same gains. ``--write`` puts the
-table into section ``buffer-fit`` of docs/results.md.
+Every fit is then scored by the loss's relative RMS force error on each data set (20 random batches); by its
+inverse dynamics along the splines below (``D qddot + C qdot + G`` at the references' own states, the feedforward a
+perfect tracker applies), RMS error over the true model's RMS torque there; and by tracking: its model under the
+run's final gains on fresh splines drawn like the suite's ``spline`` (seeds ``--seeds``; no test reference is read),
+RMSE over the true model's under the same gains. ``--write`` puts the table into section ``buffer-fit`` of
+docs/results.md.
 """
 from __future__ import annotations
 
@@ -63,6 +65,15 @@ def true_loop(task, rows: int, family: str, fraction: float, members: int = 8, s
                        "next": {"q": r["next", "q"], "qdot": r["next", "qdot"]}}, batch_size=r.batch_size)
 
 
+def reference_error(model, true, states: tuple[torch.Tensor, torch.Tensor, torch.Tensor]) -> float:
+    """The relative RMS of ``model``'s inverse dynamics minus the true model's at the reference states ``states``."""
+    q, qdot, qddot = states
+    with torch.no_grad():
+        u = true.inverse_dynamics(q, qdot, qddot)
+        error = model.inverse_dynamics(q.float(), qdot.float(), qddot.float()).double() - u
+    return float(error.pow(2).sum(-1).mean().sqrt() / u.pow(2).sum(-1).mean().sqrt())
+
+
 def diagnose(run: Path, updates: list[int], seeds: list[int], spline_duration: float = 15.0,
              compile: bool = False) -> list[dict]:
     state = torch.load(run / "state.pt", weights_only=False, map_location="cpu")
@@ -75,16 +86,22 @@ def diagnose(run: Path, updates: list[int], seeds: list[int], spline_duration: f
                                 float(config["algo"]["noise_fraction"]))
     references = {f"spline_{s}": task.reference("spline", spline_seed=s, spline_duration=spline_duration)
                   for s in seeds}
-    gains = kept.gains()
-    oracle = _score(task, references, task.true_model(), gains)
+    gains, true = kept.gains(), task.true_model()
+    oracle = _score(task, references, true, gains)
+    states = [torch.cat(parts) for parts in zip(*(
+        [x.reshape(-1, kept.model.n_dof) for x in ref(torch.arange(0.0, ref.duration, kept.control_dt,
+                                                                     dtype=torch.float64).unsqueeze(-1))]
+        for ref in references.values()))]
 
     def row(label, controller, rows, budget, wall):
         rmse = _score(task, references, controller.model, gains)
         ratios = {name: rmse[name] / oracle[name] for name in references}
         out = {"run": str(run), "env": env_cfg["name"], "model": label, "rows": rows, "updates": budget, "ratios": ratios,
                "geomean": geomean(ratios.values()), "wall_s": wall,
+               "reference_error": reference_error(controller.model, true, states),
                "force_error": {name: _force_error(controller, data, trainer) for name, data in sets.items()}}
-        print(f"{run.name}: {label}: ratio {out['geomean']:.3g}, force errors "
+        print(f"{run.name}: {label}: ratio {out['geomean']:.3g}, along the splines {out['reference_error']:.4f}, "
+              "force errors "
               f"{ {k: round(v, 4) for k, v in out['force_error'].items()} }", flush=True)
         return out
 
@@ -103,19 +120,22 @@ def render(rows: list[dict], seeds: list[int]) -> str:
     lines = [
         "## Which data limit a run's fit? Its buffer's slices and the true model's own data (issue 8)", "",
         f"Command: `{command()}` — {stamp()} — {machine()}. Finished runs (their directories named in the command, "
-        f"scratch space not kept). Each *fresh fit* row is the run's DeLaN as its first round started it, fitted "
-        "with the trainer's loss, as many updates as the row says, on one data set: the run's whole replay buffer, the buffer "
-        "without the identification's open-loop excitation, without that and iteration 1, or the true model's closed "
-        "loop on the run's training family with inertia-shaped noise at the run's noise fraction, as many rows (a "
-        "diagnosis's data source only). Force error: the loss's relative RMS force error on 20 random batches of "
-        "each data set. Ratio: RMSE over the true model's under the run's final gains on fresh splines drawn like "
-        f"the suite's `spline` (seeds {seeds}; no test reference is read).", "",
-        f"| run | model | rows | updates | {' | '.join(f'force error: {s}' for s in sets)} | {' | '.join(names)} | geo. mean |",
-        "|---|---|---|---|" + "---|" * (len(sets) + len(names) + 1),
+        "scratch space not kept). Each *fresh fit* row is the run's DeLaN as its first round started it, fitted "
+        "with the trainer's loss, as many updates as the row says, on one data set: the run's whole replay buffer, "
+        "the buffer without the identification's open-loop excitation, without that and iteration 1, or the true "
+        "model's closed loop on the run's training family with inertia-shaped noise at the run's noise fraction, as "
+        "many rows (a diagnosis's data source only). Force error: the loss's relative RMS force error on 20 random "
+        "batches of each data set. Along the splines: the model's `D qddot + C qdot + G` at the splines' reference "
+        "states minus the true model's, RMS over the true torque's RMS. Ratio: RMSE over the true model's under the "
+        f"run's final gains on fresh splines drawn like the suite's `spline` (seeds {seeds}; no test reference is "
+        "read).", "",
+        f"| run | model | rows | updates | {' | '.join(f'force error: {s}' for s in sets)} | along the splines | "
+        f"{' | '.join(names)} | geo. mean |",
+        "|---|---|---|---|" + "---|" * (len(sets) + len(names) + 2),
     ]
     for r in rows:
         lines.append(f"| `{Path(r['run']).name}` ({r['env']}) | {r['model']} | {r['rows'] or '-'} | {r['updates']} | "
-                     f"{' | '.join(format(r['force_error'][s], '.3g') for s in sets)} | "
+                     f"{' | '.join(format(r['force_error'][s], '.3g') for s in sets)} | {r['reference_error']:.3g} | "
                      f"{' | '.join(format(r['ratios'][n], '.3g') for n in names)} | {r['geomean']:.3g} |")
     return "\n".join(lines)
 

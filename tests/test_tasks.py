@@ -127,6 +127,12 @@ def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
     assert kept_row["updates"] == result["updates"] and all(r["updates"] == 3 for r in fits)
     assert kept_row["force_error"]["whole buffer"] == pytest.approx(learned["fit_error"])
     assert kept_row["ratios"]["spline_7"] == pytest.approx(learned["ratios"]["spline_7"])
+    # along the splines: the true model's own inverse dynamics scores 0, the learned ones do not
+    states = [torch.zeros(4, 3, dtype=torch.float64), torch.zeros(4, 3, dtype=torch.float64),
+              torch.ones(4, 3, dtype=torch.float64)]
+    true = make_task("planar", {"n_links": 3}).true_model()
+    assert buffer_fit.reference_error(true, true, states) < 1e-6
+    assert all(r["reference_error"] > 0 for r in (kept_row, *fits))
     table = buffer_fit.render([kept_row, *fits], seeds=[7]).splitlines()
     assert sum(line.startswith(f"| `{tmp_path.name}`") for line in table) == 5 and "force error: whole buffer" in table[4]
 
