@@ -424,6 +424,7 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
         fit_tolerance=None if paper else algo.get("fit_tolerance"),
         max_update_chunks=chunks, refit=refit,
         fresh_lr_scheduler=partial(schedule, total_updates=round_updates) if refit == "fallback" else None,
+        keep_identification=bool(algo.get("keep_identification", True)),
     )
     if state is not None:
         trainer.load_state_dict(state)
@@ -576,6 +577,7 @@ _SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "validation_fitte
                  "updates", "refit", "collected",
                  "validation_steps", "identification_steps", "selected_iteration", "excitation_sigma",
                  "extra_update_chunks", "fallback_refits", "fallback_kept", "validation_history", "loss_compile",
+                 "identification_rows_dropped",
                  # algo=sysid / adaptive (llearn_torchrl/baselines): the fit and the adaptation rate chosen
                  "parameters", "least_squares_physical", "fit_relative_residual", "fit_rank", "adaptation_rate",
                  "validation_rates",

@@ -13,6 +13,7 @@ from _cli import CONFIGS, ONE_VALIDATION, run_in_process
 from llearn_torchrl import TrajectoryStack, evaluate_suite, load_controller
 from llearn_torchrl.envs import Arm2DOFEnv, TwoLinkArm
 from llearn_torchrl.envs.registry import make_env, reference
+from llearn_torchrl.trainers.factories import replay_buffer_rows
 
 ROOT = Path(__file__).resolve().parents[1]
 # the paper's protocol at a tiny budget: one reference (the quintic) trained, selected and scored
@@ -103,6 +104,30 @@ def test_the_loss_compile_setting_reaches_the_run_and_auto_keeps_a_short_run_eag
     assert json.loads((tmp_path / "compiled" / "eval.json").read_text())["loss_compile"] == "aot_eager"
     assert compiled["updates"] == short["updates"] > 0
     assert math.isclose(compiled["rmse"], short["rmse"], rel_tol=1e-2)
+
+
+def test_keep_identification_false_drops_the_excitation_from_the_buffer_after_its_round(tmp_path):
+    """``algo.keep_identification=false``: the identification's transitions fit its own round, then leave the replay
+    buffer when the first closed-loop round's arrive; their plant steps still count. The default keeps them."""
+    common = ["+env=arm2dof", *SPLIT, "env.test_trajectories=[quintic]", "algo.ablations=[]", "logger=none",
+              "plot=false"]
+    kept = _run(tmp_path / "kept", *common)
+    dropped = _run(tmp_path / "dropped", *common, "algo.keep_identification=false")
+    assert kept["identification_rows_dropped"] == 0 and dropped["samples"] == kept["samples"]
+    state = torch.load(tmp_path / "dropped" / "state.pt", weights_only=False)["trainer"]
+    iteration_diverged = sum(h["diverged"] for h in state["history"])
+    # the identification's stored rows (its steps less those that lost track) are the ones dropped
+    identified = dropped["identification_steps"] - (dropped["diverged_transitions"] - iteration_diverged)
+    assert 0 < dropped["identification_rows_dropped"] == identified
+    assert dropped["transitions_stored"] == dropped["collected"] - iteration_diverged
+    assert kept["transitions_stored"] > dropped["transitions_stored"]
+    rows = replay_buffer_rows(state["replay_buffer"])
+    assert len(rows) == dropped["transitions_stored"] and state["identification_rows"] == 0
+    # what is left starts with iteration 1's transitions, the same as the default run's after its excitation rows
+    first = state["history"][0]["collected"] - state["history"][0]["diverged"]
+    kept_rows = replay_buffer_rows(torch.load(tmp_path / "kept" / "state.pt", weights_only=False)["trainer"]["replay_buffer"])
+    torch.testing.assert_close(rows[:first]["q"], kept_rows[identified:identified + first]["q"])
+    assert not torch.equal(rows[:first]["q"], kept_rows[:first]["q"])
 
 
 def test_invalid_configuration_is_one_clear_message(tmp_path):

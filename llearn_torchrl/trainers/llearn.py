@@ -146,6 +146,12 @@ class LLearningTrainer:
         fresh_lr_scheduler: ``fresh_lr_scheduler(optimizer) -> scheduler`` for ``refit="fallback"``'s refits (e.g. a
             partial of :func:`~llearn_torchrl.trainers.make_lr_scheduler` over a round's most updates); ``None``:
             a constant rate.
+        keep_identification: whether the identification's transitions stay in the replay buffer for every round's
+            fit (``True``, the default). ``False``: they fit the identification round only, and leave the buffer
+            when the first closed-loop round's transitions arrive (``summary["identification_rows_dropped"]``).
+            Open-loop excitation drives a chain far faster than any closed-loop round does (the 5-link arm's distal
+            joints at 8-9 rad/s RMS, against about 1 rad/s in closed loop; docs/results.md, ``buffer-fit``). Their
+            plant steps count in ``samples`` either way.
 
     A run interrupted between iterations continues from :meth:`state_dict`: build the same components with a
     collector for the remaining frames, call :meth:`load_state_dict`, then :meth:`train`.
@@ -198,6 +204,7 @@ class LLearningTrainer:
         basis_min_share: float | None = None,
         transition_sink: Callable[[TensorDictBase], None] | None = None,
         noise_rule: Callable[[torch.nn.Module], float] | None = None,
+        keep_identification: bool = True,
         fit_tolerance: float | None = None,
         max_update_chunks: int = 1,
         refit: str = "continue",
@@ -246,6 +253,9 @@ class LLearningTrainer:
         self.max_update_chunks = int(max_update_chunks)
         self.refit, self.fresh_lr_scheduler = refit, fresh_lr_scheduler
         self.fallback_refits = self.fallback_kept = 0
+        self.keep_identification = bool(keep_identification)
+        self.identification_rows = 0  # the identification's transitions in the buffer (its first rows)
+        self.identification_rows_dropped = 0
         # the weights a reset round starts from (the buffers, e.g. the energy and potential units, are kept)
         self._initial = {k: v.detach().clone() for k, v in controller.model.named_parameters()}
         self.extra_update_chunks = 0
@@ -288,6 +298,8 @@ class LLearningTrainer:
             "validation_steps": self.validation_steps, "identification_steps": self.identification_steps,
             "updates": self.updates, "extra_update_chunks": self.extra_update_chunks,
             "fallback_refits": self.fallback_refits, "fallback_kept": self.fallback_kept,
+            "identification_rows": self.identification_rows,
+            "identification_rows_dropped": self.identification_rows_dropped,
             "diverged_transitions": self.diverged_transitions, "scales": self.scales,
             "excitation_sigma": self.excitation_sigma, "best": self.best, "best_state": self.best_state,
             "history": self.history, "timer": dict(self.timer.totals), "initial_weights": self._initial,
@@ -322,6 +334,8 @@ class LLearningTrainer:
         self.excitation_sigma = state.get("excitation_sigma")
         self.extra_update_chunks = state.get("extra_update_chunks", 0)
         self.fallback_refits, self.fallback_kept = state.get("fallback_refits", 0), state.get("fallback_kept", 0)
+        self.identification_rows = state.get("identification_rows", 0)
+        self.identification_rows_dropped = state.get("identification_rows_dropped", 0)
         self.timer.totals = dict(state["timer"])
         torch.set_rng_state(state["torch_rng"])
 
@@ -337,6 +351,16 @@ class LLearningTrainer:
         if data.batch_size.numel():  # (a TensorDict's numel() is at least 1)
             self.replay_buffer.extend(data.select(*self._loss_keys))
         return int(diverged.sum())
+
+    def _drop_identification(self) -> None:
+        """``keep_identification=False``: the buffer without its first ``identification_rows`` (the excitation's)."""
+        filled = len(self.replay_buffer)
+        if filled < self.replay_buffer.storage.max_size:  # (a buffer that wrapped wrote over them already)
+            kept = self.replay_buffer.storage[self.identification_rows:filled].clone()
+            self.replay_buffer.empty()
+            self.replay_buffer.extend(kept)
+            self.identification_rows_dropped = self.identification_rows
+        self.identification_rows = 0
 
     def _start_round(self) -> None:
         """Where ``refit`` asks for it, start the round's fit afresh: the schedule from its first step, and with
@@ -455,7 +479,9 @@ class LLearningTrainer:
         self._sink(data)
         data = data.reshape(-1)
         self.identification_steps += data.batch_size.numel()
+        stored = len(self.replay_buffer)
         self.diverged_transitions += self._store(data)
+        self.identification_rows = len(self.replay_buffer) - stored
         if self.calibrate:
             kept = data[~data["next", "terminated"].reshape(-1)]
             n_kept, n_all = kept.batch_size.numel(), data.batch_size.numel()
@@ -564,6 +590,8 @@ class LLearningTrainer:
                 self.noise.frames.fill_(self.collected)
             diverged = self._store(data)
             self.diverged_transitions += diverged
+            if not self.keep_identification and self.identification_rows:
+                self._drop_identification()
             with self.timer("train"):
                 train_log = self._update()
                 self.collector.update_policy_weights_()
@@ -611,6 +639,7 @@ class LLearningTrainer:
             "iterations": self.iteration, "updates": self.updates, "refit": self.refit,
             "extra_update_chunks": self.extra_update_chunks, "fallback_refits": self.fallback_refits,
             "fallback_kept": self.fallback_kept, "selected_iteration": self.best["iteration"],
+            "identification_rows_dropped": self.identification_rows_dropped,
             # the loss's torch.compile setting at the end (False after a compile failure fell back to eager)
             "loss_compile": getattr(self.loss_module, "compile", False),
             # issue 8's "no runaway": the mean validation RMSE of every iteration (inf where a rollout diverged)

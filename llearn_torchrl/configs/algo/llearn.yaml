@@ -78,6 +78,8 @@ basis_min_share: 0.12    # model.potential_basis=auto keeps its basis only where
                          # null = no check): on seeds 0-2 and 15-17, 1.7-2.2 on the 2-DOF arm, 0.36-0.56 on 3
                          # links, 0.20-0.28 on 5, 0.07-0.09 on the Crazyflie, which has no potential (docs/results.md,
                          # potential-share); chosen on validation, unused seeds (potential-basis-gate-selection: 0.994)
+keep_identification: true  # the identification's open-loop transitions stay in the replay buffer for every round's
+                           # fit | false: they fit the identification round only (LLearningTrainer's docstring)
 identification_fraction: 0.04  # share of the budget spent on open-loop excitation before iteration 1, which sets
                                # the energy and force scales (env.inertia_scale / force_scale null)
 ablations: [oracle, modelfree, untrained, mlp]  # scored on the test references with L-Learning's final gains
