@@ -396,7 +396,9 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
     chunks = 1 if paper else int(algo.get("max_update_chunks", 1))
     loss_settings = _plain(algo.loss)
     planned = (iterations + (1 if identification else 0)) * per_round
-    loss_settings["compile"] = compile_loss(loss_settings.get("compile", False), planned)
+    final_fit = algo.get("final_fit") or {}
+    final_updates = 0 if paper else int(final_fit.get("updates", 0) or 0)
+    loss_settings["compile"] = compile_loss(loss_settings.get("compile", False), planned + final_updates)
     loss = DeLaNLoss(model, control_dt=test_env.control_dt, force_scale=1.0 if force is None else force,
                      **loss_settings).to(device)
     # train on the force actually applied (after actuator saturation), which every shipped env reports
@@ -425,6 +427,8 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
         max_update_chunks=chunks, refit=refit,
         fresh_lr_scheduler=partial(schedule, total_updates=round_updates) if refit == "fallback" else None,
         keep_identification=bool(algo.get("keep_identification", True)),
+        final_fit_updates=final_updates, final_lr_scheduler=partial(schedule, total_updates=max(final_updates, 1)),
+        final_lr=None if final_fit.get("lr") is None else float(final_fit["lr"]),
     )
     if state is not None:
         trainer.load_state_dict(state)
@@ -577,7 +581,7 @@ _SUMMARY_KEYS = ("diverged_transitions", "transitions_stored", "validation_fitte
                  "updates", "refit", "collected",
                  "validation_steps", "identification_steps", "selected_iteration", "excitation_sigma",
                  "extra_update_chunks", "fallback_refits", "fallback_kept", "validation_history", "loss_compile",
-                 "identification_rows_dropped",
+                 "identification_rows_dropped", "final_fit_updates", "final_fit_kept",
                  # algo=sysid / adaptive (llearn_torchrl/baselines): the fit and the adaptation rate chosen
                  "parameters", "least_squares_physical", "fit_relative_residual", "fit_rank", "adaptation_rate",
                  "validation_rates",

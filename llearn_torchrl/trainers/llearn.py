@@ -152,6 +152,13 @@ class LLearningTrainer:
             Open-loop excitation drives a chain far faster than any closed-loop round does (the 5-link arm's distal
             joints at 8-9 rad/s RMS, against about 1 rad/s in closed loop; docs/results.md, ``buffer-fit``). Their
             plant steps count in ``samples`` either way.
+        final_fit_updates, final_lr_scheduler, final_lr: after the last collection, fit the selected model further on
+            the whole buffer for ``final_fit_updates`` updates (``0``, the default: none), with no optimiser moments,
+            at ``final_lr`` (``None``: the optimiser's initial rate) down ``final_lr_scheduler(optimizer)`` (``None``:
+            constant). The refit model is validated like an iteration's (its rollouts count in ``samples``; a
+            ``history`` record with ``final_fit: True``) and kept where it validates better
+            (``summary["final_fit_kept"]``). A round's fit ends at ``fit_tolerance`` or on an annealed schedule; a
+            long fit on a schedule of its own goes further (docs/results.md, ``term-swap-planar5-refit``).
 
     A run interrupted between iterations continues from :meth:`state_dict`: build the same components with a
     collector for the remaining frames, call :meth:`load_state_dict`, then :meth:`train`.
@@ -205,6 +212,9 @@ class LLearningTrainer:
         transition_sink: Callable[[TensorDictBase], None] | None = None,
         noise_rule: Callable[[torch.nn.Module], float] | None = None,
         keep_identification: bool = True,
+        final_fit_updates: int = 0,
+        final_lr_scheduler: Callable[[torch.optim.Optimizer], Any] | None = None,
+        final_lr: float | None = None,
         fit_tolerance: float | None = None,
         max_update_chunks: int = 1,
         refit: str = "continue",
@@ -256,6 +266,11 @@ class LLearningTrainer:
         self.keep_identification = bool(keep_identification)
         self.identification_rows = 0  # the identification's transitions in the buffer (its first rows)
         self.identification_rows_dropped = 0
+        if int(final_fit_updates) < 0:
+            raise ValueError(f"final_fit_updates: expected a count of updates >= 0, got {final_fit_updates}.")
+        self.final_fit_updates, self.final_lr_scheduler = int(final_fit_updates), final_lr_scheduler
+        self.final_lr = None if final_lr is None else float(final_lr)
+        self.final_fit_done = self.final_fit_kept = False
         # the weights a reset round starts from (the buffers, e.g. the energy and potential units, are kept)
         self._initial = {k: v.detach().clone() for k, v in controller.model.named_parameters()}
         self.extra_update_chunks = 0
@@ -300,6 +315,7 @@ class LLearningTrainer:
             "fallback_refits": self.fallback_refits, "fallback_kept": self.fallback_kept,
             "identification_rows": self.identification_rows,
             "identification_rows_dropped": self.identification_rows_dropped,
+            "final_fit_done": self.final_fit_done, "final_fit_kept": self.final_fit_kept,
             "diverged_transitions": self.diverged_transitions, "scales": self.scales,
             "excitation_sigma": self.excitation_sigma, "best": self.best, "best_state": self.best_state,
             "history": self.history, "timer": dict(self.timer.totals), "initial_weights": self._initial,
@@ -336,6 +352,7 @@ class LLearningTrainer:
         self.fallback_refits, self.fallback_kept = state.get("fallback_refits", 0), state.get("fallback_kept", 0)
         self.identification_rows = state.get("identification_rows", 0)
         self.identification_rows_dropped = state.get("identification_rows_dropped", 0)
+        self.final_fit_done, self.final_fit_kept = state.get("final_fit_done", False), state.get("final_fit_kept", False)
         self.timer.totals = dict(state["timer"])
         torch.set_rng_state(state["torch_rng"])
 
@@ -405,26 +422,67 @@ class LLearningTrainer:
                     break
                 self.extra_update_chunks += 1
             for _ in range(self.updates_per_iteration):
-                batch = self.replay_buffer.sample()
-                out = self.loss_module(batch)
-                loss = out["loss_delan"]
-                if not torch.isfinite(loss):
-                    raise FloatingPointError(
-                        f"DeLaN loss became {float(loss.detach())} at iteration {self.iteration}; training stopped. "
-                        "The best model so far is kept; lower the learning rate or enable grad_clip."
-                    )
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                if self.grad_clip is not None:
-                    torch.nn.utils.clip_grad_norm_(self.loss_module.parameters(), self.grad_clip)
-                self.optimizer.step()
-                self.updates += 1
-                if scheduler is not None and (not chunk or extras_step):
-                    scheduler.step()
-                losses.append(loss.detach())
-                rmses.append(out["force_rmse"])
-                relative.append(out["force_relative_error"])
+                self._step(scheduler if not chunk or extras_step else None, losses, rmses, relative)
         return losses, rmses, relative
+
+    def _step(self, scheduler, losses: list, rmses: list, relative: list) -> None:
+        """One update on a replay batch (``scheduler`` stepped after it where given); its figures appended."""
+        out = self.loss_module(self.replay_buffer.sample())
+        loss = out["loss_delan"]
+        if not torch.isfinite(loss):
+            raise FloatingPointError(
+                f"DeLaN loss became {float(loss.detach())} at iteration {self.iteration}; training stopped. "
+                "The best model so far is kept; lower the learning rate or enable grad_clip."
+            )
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(self.loss_module.parameters(), self.grad_clip)
+        self.optimizer.step()
+        self.updates += 1
+        if scheduler is not None:
+            scheduler.step()
+        losses.append(loss.detach())
+        rmses.append(out["force_rmse"])
+        relative.append(out["force_relative_error"])
+
+    def _final_fit(self) -> None:
+        """``final_fit_updates``: the selected model fitted further on the whole buffer, validated, kept if better."""
+        if self.best_state is not None:
+            self.controller.model.load_state_dict(self.best_state["model"])
+            self._set_gains(self.best_state["gains"])
+        self.optimizer.state.clear()
+        for group in self.optimizer.param_groups:  # (a schedule starts from initial_lr, where the run's left one)
+            group["lr"] = group["initial_lr"] = (self.final_lr if self.final_lr is not None
+                                                 else group.get("initial_lr", group["lr"]))
+        scheduler = None if self.final_lr_scheduler is None else self.final_lr_scheduler(self.optimizer)
+        losses, rmses, relative = [], [], []
+        with self.timer("train"):
+            try:
+                for _ in range(self.final_fit_updates):
+                    self._step(scheduler, losses, rmses, relative)
+            except FloatingPointError:  # a final fit that blows up is not kept: the selected model stands
+                self.final_fit_done = True
+                return
+            if self.gain_rule is not None:
+                self._set_gains(self.gain_rule(self.controller.model))
+        with self.timer("eval"):
+            result = self._validate()
+        metrics = {"rmse": result.mean("rmse"), "itae": result.mean("itae")}
+        record = {"iteration": self.iteration, "final_fit": True, "samples": self.samples, "collected": self.collected,
+                  "diverged": 0, "loss": float(torch.stack(losses).mean()),
+                  "force_rmse": float(torch.stack(rmses)[-10:].mean()),
+                  "force_relative_error": float(torch.stack(relative)[-10:].mean()), **metrics}
+        self.history.append(record)
+        self.final_fit_done = True
+        if self.select_by == "last" or metrics[self.select_by] < self.best[self.select_by]:
+            self.final_fit_kept = True
+            self.best = {**metrics, "iteration": self.iteration, "samples": self.samples}
+            self.best_state = {"model": copy.deepcopy(self.controller.model.state_dict()),
+                               "gains": self.controller.gains()}
+        self._log(record)
+        if self.on_iteration is not None:
+            self.on_iteration(self, record)
 
     def _fallback(self) -> tuple[list, list, list] | None:
         """``refit="fallback"``: the continued fit fell short, so fit the buffer again from the initial weights
@@ -618,6 +676,8 @@ class LLearningTrainer:
         # a multiprocess collector adds its worker count to this process's threads when it shuts down (TorchRL):
         # whatever runs next (the ablations' fit, the scoring) keeps the thread count the caller chose
         torch.set_num_threads(threads)
+        if self.final_fit_updates and not self.final_fit_done and self.history:
+            self._final_fit()
         if self.history and not any(math.isfinite(r["rmse"]) for r in self.history):
             raise FloatingPointError(
                 f"every validation rollout diverged ({self.iteration} iterations, {self.samples} plant steps): no model "
@@ -640,6 +700,8 @@ class LLearningTrainer:
             "extra_update_chunks": self.extra_update_chunks, "fallback_refits": self.fallback_refits,
             "fallback_kept": self.fallback_kept, "selected_iteration": self.best["iteration"],
             "identification_rows_dropped": self.identification_rows_dropped,
+            "final_fit_updates": self.final_fit_updates if self.final_fit_done else 0,
+            "final_fit_kept": self.final_fit_kept,
             # the loss's torch.compile setting at the end (False after a compile failure fell back to eager)
             "loss_compile": getattr(self.loss_module, "compile", False),
             # issue 8's "no runaway": the mean validation RMSE of every iteration (inf where a rollout diverged)

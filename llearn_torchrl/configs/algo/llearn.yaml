@@ -80,6 +80,9 @@ basis_min_share: 0.12    # model.potential_basis=auto keeps its basis only where
                          # potential-share); chosen on validation, unused seeds (potential-basis-gate-selection: 0.994)
 keep_identification: true  # the identification's open-loop transitions stay in the replay buffer for every round's
                            # fit | false: they fit the identification round only (LLearningTrainer's docstring)
+final_fit:                # after the last collection, fit the selected model further on the whole buffer, on a
+  updates: 0              # schedule of its own (warm-up and cosine, optim's), validated and kept where better
+  lr: null                # (LLearningTrainer's docstring; 0 = none); lr null = optim.lr. Its validation counts
 identification_fraction: 0.04  # share of the budget spent on open-loop excitation before iteration 1, which sets
                                # the energy and force scales (env.inertia_scale / force_scale null)
 ablations: [oracle, modelfree, untrained, mlp]  # scored on the test references with L-Learning's final gains
