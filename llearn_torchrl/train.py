@@ -119,7 +119,8 @@ SCORING = {"max_tracking_error": None}
 
 
 def _budget(cfg: DictConfig, systems: int, identification: int, validation: int) -> tuple[int, int]:
-    """``(iterations K, frames_per_batch)``: K collections plus K validation rollouts after the identification."""
+    """``(iterations K, frames_per_batch)``: K collections plus K validation rollouts after the identification (and
+    one more for ``algo.final_fit``'s model, which the budget holds too)."""
     total = int(cfg.collector.total_frames)
     iterations = int(cfg.env.paper.iterations if cfg.protocol == "paper" else cfg.collector.iterations)
     if iterations < 1:
@@ -127,7 +128,9 @@ def _budget(cfg: DictConfig, systems: int, identification: int, validation: int)
     if cfg.protocol == "paper":  # the paper's budget counts the collected frames; its E_k test is counted apart
         available = total
     else:
-        available = total - identification - iterations * validation
+        final_fit = cfg.algo.get("final_fit") or {}
+        validations = iterations + (1 if cfg.algo.name == "llearn" and int(final_fit.get("updates", 0) or 0) else 0)
+        available = total - identification - validations * validation
     per_batch = (available // (iterations * systems)) * systems
     if per_batch < systems:
         raise ValueError(

@@ -131,29 +131,28 @@ def test_keep_identification_false_drops_the_excitation_from_the_buffer_after_it
 
 
 def test_a_final_fit_refits_the_selected_model_is_validated_counted_and_kept_only_if_better(tmp_path):
-    """``algo.final_fit.updates``: after the last collection the selected model fits the whole buffer further; its
-    validation rollout is one more iteration's worth of plant steps, and it replaces the selection only where its
-    validation RMSE is lower. Everything before it is the run without it."""
+    """``algo.final_fit.updates``: after the last collection the selected model fits the whole buffer further at
+    ``final_fit.lr``; its validation rollout is one more iteration's worth of plant steps, inside the budget, and it
+    replaces the selection only where its validation RMSE is lower."""
     common = ["+env=arm2dof", *SPLIT, "env.test_trajectories=[quintic]", "algo.ablations=[]", "logger=none",
-              "plot=false"]
-    base = _run(tmp_path / "base", *common)
-    final = _run(tmp_path / "final", *common, "algo.final_fit.updates=30", "algo.final_fit.lr=0.003")
-    assert (base["final_fit_updates"], final["final_fit_updates"]) == (0, 30) and not base["final_fit_kept"]
-    assert final["updates"] == base["updates"] + 30
+              "plot=false", "algo.final_fit.updates=30"]
+    base = _run(tmp_path / "base", *common[:-1])
+    runs = {lr: _run(tmp_path / lr, *common, f"algo.final_fit.lr={lr}") for lr in ("0.003", "0.0001")}
     one_validation = base["validation_steps"] // base["iterations"]
-    assert final["validation_steps"] == base["validation_steps"] + one_validation
-    assert final["samples"] == base["samples"] + one_validation
-    history = final["validation_history"]
-    assert history[:-1] == pytest.approx(base["validation_history"]) and len(history) == len(base["validation_history"]) + 1
-    assert final["final_fit_kept"] == (history[-1] < min(base["validation_history"]))
-    assert final["validation"]["rmse"] == pytest.approx(min(history))
-    # final_fit.lr is the rate the final fit runs at (not the run's own, which its schedule would restore)
-    slow = _run(tmp_path / "slow", *common, "algo.final_fit.updates=30", "algo.final_fit.lr=0.0001")
-    assert slow["validation_history"][:-1] == pytest.approx(base["validation_history"])
-    assert slow["validation_history"][-1] != pytest.approx(history[-1], rel=1e-3)
-    assert slow["final_fit_kept"] == (slow["validation_history"][-1] < min(base["validation_history"]))
-    record = torch.load(tmp_path / "final" / "state.pt", weights_only=False)["trainer"]["history"][-1]
-    assert record["final_fit"] and record["iteration"] == final["iterations"]
+    for final in runs.values():
+        assert (base["final_fit_updates"], final["final_fit_updates"]) == (0, 30) and not base["final_fit_kept"]
+        assert final["updates"] == base["updates"] + 30 and final["iterations"] == base["iterations"]
+        assert final["validation_steps"] == (final["iterations"] + 1) * one_validation
+        assert final["samples"] <= 1200 < base["samples"] + one_validation  # the budget holds its validation too
+        history = final["validation_history"]
+        assert len(history) == final["iterations"] + 1
+        assert final["final_fit_kept"] == (history[-1] < min(history[:-1]))
+        assert final["validation"]["rmse"] == pytest.approx(min(history))
+    fast, slow = runs["0.003"]["validation_history"], runs["0.0001"]["validation_history"]
+    # the same run up to the final fit, which runs at final_fit.lr (not the run's own rate, which a schedule restores)
+    assert fast[:-1] == pytest.approx(slow[:-1]) and fast[-1] != pytest.approx(slow[-1], rel=1e-3)
+    record = torch.load(tmp_path / "0.003" / "state.pt", weights_only=False)["trainer"]["history"][-1]
+    assert record["final_fit"] and record["iteration"] == base["iterations"]
 
 
 def test_invalid_configuration_is_one_clear_message(tmp_path):

@@ -155,7 +155,8 @@ class LLearningTrainer:
         final_fit_updates, final_lr_scheduler, final_lr: after the last collection, fit the selected model further on
             the whole buffer for ``final_fit_updates`` updates (``0``, the default: none), with no optimiser moments,
             at ``final_lr`` (``None``: the optimiser's initial rate) down ``final_lr_scheduler(optimizer)`` (``None``:
-            constant). The refit model is validated like an iteration's (its rollouts count in ``samples``; a
+            constant). The refit model is validated like an iteration's (its rollouts count in ``samples``, and the
+            CLI's budget holds them; a
             ``history`` record with ``final_fit: True``) and kept where it validates better
             (``summary["final_fit_kept"]``). A round's fit ends at ``fit_tolerance`` or on an annealed schedule; a
             long fit on a schedule of its own goes further (docs/results.md, ``term-swap-planar5-refit``).
