@@ -106,9 +106,16 @@ def test_the_loss_compile_setting_reaches_the_run_and_auto_keeps_a_short_run_eag
     assert math.isclose(compiled["rmse"], short["rmse"], rel_tol=1e-2)
 
 
-def test_keep_identification_false_drops_the_excitation_from_the_buffer_after_its_round(tmp_path):
-    """``algo.keep_identification=false``: the identification's transitions fit its own round, then leave the replay
-    buffer when the first closed-loop round's arrive; their plant steps still count. The default keeps them."""
+@pytest.mark.slow
+def test_the_fit_options_keep_identification_and_final_fit_against_the_default_run(tmp_path):
+    """Two options beside the default run (the same config otherwise).
+
+    ``algo.keep_identification=false``: the identification's transitions fit its own round, then leave the replay
+    buffer when the first closed-loop round's arrive; their plant steps still count.
+
+    ``algo.final_fit.updates``: after the last collection the selected model fits the whole buffer further at
+    ``final_fit.lr``; its validation rollout is one more iteration's worth of plant steps, inside the budget, and it
+    replaces the selection only where its validation RMSE is lower."""
     common = ["+env=arm2dof", *SPLIT, "env.test_trajectories=[quintic]", "algo.ablations=[]", "logger=none",
               "plot=false"]
     kept = _run(tmp_path / "kept", *common)
@@ -129,30 +136,24 @@ def test_keep_identification_false_drops_the_excitation_from_the_buffer_after_it
     torch.testing.assert_close(rows[:first]["q"], kept_rows[identified:identified + first]["q"])
     assert not torch.equal(rows[:first]["q"], kept_rows[:first]["q"])
 
-
-def test_a_final_fit_refits_the_selected_model_is_validated_counted_and_kept_only_if_better(tmp_path):
-    """``algo.final_fit.updates``: after the last collection the selected model fits the whole buffer further at
-    ``final_fit.lr``; its validation rollout is one more iteration's worth of plant steps, inside the budget, and it
-    replaces the selection only where its validation RMSE is lower."""
-    common = ["+env=arm2dof", *SPLIT, "env.test_trajectories=[quintic]", "algo.ablations=[]", "logger=none",
-              "plot=false", "algo.final_fit.updates=30"]
-    base = _run(tmp_path / "base", *common[:-1])
-    runs = {lr: _run(tmp_path / lr, *common, f"algo.final_fit.lr={lr}") for lr in ("0.003", "0.0001")}
-    one_validation = base["validation_steps"] // base["iterations"]
+    runs = {lr: _run(tmp_path / lr, *common, "algo.final_fit.updates=30", f"algo.final_fit.lr={lr}")
+            for lr in ("0.003", "0.0")}
+    one_validation = kept["validation_steps"] // kept["iterations"]
     for final in runs.values():
-        assert (base["final_fit_updates"], final["final_fit_updates"]) == (0, 30) and not base["final_fit_kept"]
-        assert final["updates"] == base["updates"] + 30 and final["iterations"] == base["iterations"]
+        assert (kept["final_fit_updates"], final["final_fit_updates"]) == (0, 30) and not kept["final_fit_kept"]
+        assert final["updates"] == kept["updates"] + 30 and final["iterations"] == kept["iterations"]
         assert final["validation_steps"] == (final["iterations"] + 1) * one_validation
-        assert final["samples"] <= 1200 < base["samples"] + one_validation  # the budget holds its validation too
+        assert final["samples"] <= 1200 < kept["samples"] + one_validation  # the budget holds its validation too
         history = final["validation_history"]
         assert len(history) == final["iterations"] + 1
         assert final["final_fit_kept"] == (history[-1] < min(history[:-1]))
         assert final["validation"]["rmse"] == pytest.approx(min(history))
-    fast, slow = runs["0.003"]["validation_history"], runs["0.0001"]["validation_history"]
-    # the same run up to the final fit, which runs at final_fit.lr (not the run's own rate, which a schedule restores)
-    assert fast[:-1] == pytest.approx(slow[:-1]) and fast[-1] != pytest.approx(slow[-1], rel=1e-3)
+    fit, still = runs["0.003"]["validation_history"], runs["0.0"]["validation_history"]
+    # the same run up to the final fit, which runs at final_fit.lr: at 0 it leaves the selected model as it was
+    assert fit[:-1] == pytest.approx(still[:-1])
+    assert still[-1] == pytest.approx(min(still[:-1]), rel=1e-6) and fit[-1] != pytest.approx(still[-1], rel=1e-3)
     record = torch.load(tmp_path / "0.003" / "state.pt", weights_only=False)["trainer"]["history"][-1]
-    assert record["final_fit"] and record["iteration"] == base["iterations"]
+    assert record["final_fit"] and record["iteration"] == kept["iterations"]
 
 
 def test_invalid_configuration_is_one_clear_message(tmp_path):
