@@ -128,8 +128,7 @@ def _budget(cfg: DictConfig, systems: int, identification: int, validation: int)
     if cfg.protocol == "paper":  # the paper's budget counts the collected frames; its E_k test is counted apart
         available = total
     else:
-        final_fit = cfg.algo.get("final_fit") or {}
-        validations = iterations + (1 if cfg.algo.name == "llearn" and int(final_fit.get("updates", 0) or 0) else 0)
+        validations = iterations + (1 if _final_fit_updates(cfg) else 0)
         available = total - identification - validations * validation
     per_batch = (available // (iterations * systems)) * systems
     if per_batch < systems:
@@ -139,6 +138,13 @@ def _budget(cfg: DictConfig, systems: int, identification: int, validation: int)
             "collector.iterations (the sample budget is smaller than one collection batch)."
         )
     return iterations, per_batch
+
+
+def _final_fit_updates(cfg: DictConfig) -> int:
+    """``algo.final_fit.updates`` where it applies (L-Learning under ``protocol=split``), else 0."""
+    if cfg.protocol == "paper" or cfg.algo.name != "llearn":
+        return 0
+    return int((cfg.algo.get("final_fit") or {}).get("updates", 0) or 0)
 
 
 def run(cfg: DictConfig, out_dir: Path) -> dict:
@@ -399,8 +405,7 @@ def _llearn(cfg, out_dir, task, roles, test_env, logger, manual, gain_settings, 
     chunks = 1 if paper else int(algo.get("max_update_chunks", 1))
     loss_settings = _plain(algo.loss)
     planned = (iterations + (1 if identification else 0)) * per_round
-    final_fit = algo.get("final_fit") or {}
-    final_updates = 0 if paper else int(final_fit.get("updates", 0) or 0)
+    final_fit, final_updates = algo.get("final_fit") or {}, _final_fit_updates(cfg)
     loss_settings["compile"] = compile_loss(loss_settings.get("compile", False), planned + final_updates)
     loss = DeLaNLoss(model, control_dt=test_env.control_dt, force_scale=1.0 if force is None else force,
                      **loss_settings).to(device)

@@ -407,10 +407,23 @@ class LLearningTrainer:
             self._set_gains(self.gain_rule(self.controller.model))
         if self.noise_rule is not None:
             self.noise.sigma_init.copy_(torch.as_tensor(self.noise_rule(self.controller.model)))
+        return self._fit_log(losses, rmses, relative)
+
+    @staticmethod
+    def _fit_log(losses: list, rmses: list, relative: list) -> dict[str, float]:
+        """A fit's figures: its mean loss, and its force errors over the last 10 updates."""
         if not losses:
             return {}
         return {"loss": float(torch.stack(losses).mean()), "force_rmse": float(torch.stack(rmses)[-10:].mean()),
                 "force_relative_error": float(torch.stack(relative)[-10:].mean())}
+
+    def _select(self, metrics: dict) -> bool:
+        """Keep the controller's model and gains as the best where ``metrics`` (a validation's) beat the best's."""
+        if self.select_by != "last" and not metrics[self.select_by] < self.best[self.select_by]:
+            return False
+        self.best = {**metrics, "iteration": self.iteration, "samples": self.samples}
+        self.best_state = {"model": copy.deepcopy(self.controller.model.state_dict()), "gains": self.controller.gains()}
+        return True
 
     def _fit(self, scheduler, *, extras_step: bool) -> tuple[list, list, list]:
         """One round's updates: a chunk of ``updates_per_iteration``, then extra chunks while the fit is short of
@@ -471,16 +484,10 @@ class LLearningTrainer:
             result = self._validate()
         metrics = {"rmse": result.mean("rmse"), "itae": result.mean("itae")}
         record = {"iteration": self.iteration, "final_fit": True, "samples": self.samples, "collected": self.collected,
-                  "diverged": 0, "loss": float(torch.stack(losses).mean()),
-                  "force_rmse": float(torch.stack(rmses)[-10:].mean()),
-                  "force_relative_error": float(torch.stack(relative)[-10:].mean()), **metrics}
+                  "diverged": 0, **self._fit_log(losses, rmses, relative), **metrics}
         self.history.append(record)
         self.final_fit_done = True
-        if self.select_by == "last" or metrics[self.select_by] < self.best[self.select_by]:
-            self.final_fit_kept = True
-            self.best = {**metrics, "iteration": self.iteration, "samples": self.samples}
-            self.best_state = {"model": copy.deepcopy(self.controller.model.state_dict()),
-                               "gains": self.controller.gains()}
+        self.final_fit_kept = self._select(metrics)
         self._log(record)
         if self.on_iteration is not None:
             self.on_iteration(self, record)
@@ -660,10 +667,7 @@ class LLearningTrainer:
             record = {"iteration": self.iteration, "samples": self.samples, "collected": self.collected,
                       "diverged": diverged, **train_log, **metrics}
             self.history.append(record)
-            if self.select_by == "last" or metrics[self.select_by] < self.best[self.select_by]:
-                self.best = {**metrics, "iteration": self.iteration, "samples": self.samples}
-                self.best_state = {"model": copy.deepcopy(self.controller.model.state_dict()),
-                                   "gains": self.controller.gains()}
+            self._select(metrics)
             self._log(record)
             bar.update(data.numel())
             bar.set_postfix(rmse=f"{metrics['rmse']:.4g}", best=f"{self.best['rmse']:.4g}",
