@@ -36,8 +36,10 @@ from term_swap import _force_error, _score
 
 from llearn_torchrl.checkpoint import load_controller
 from llearn_torchrl.envs.registry import make_task
+from llearn_torchrl.models import ModelFree
 
 TRUE_LOOP = "the true model's closed loop"
+MODEL_FREE = "model-free (D = C = G = 0)"
 
 
 def slices(trainer: dict, config: dict) -> dict[str, TensorDict]:
@@ -93,30 +95,37 @@ def diagnose(run: Path, updates: list[int], seeds: list[int], spline_duration: f
                                                                      dtype=torch.float64).unsqueeze(-1))]
         for ref in references.values()))]
 
-    def row(label, controller, rows, budget, wall):
-        rmse = _score(task, references, controller.model, gains)
+    def row(label, model, rows, budget, wall, controller=None):
+        """``model``'s figures; the force errors where ``controller`` (on a DeLaN, which the loss reads) is given."""
+        rmse = _score(task, references, model, gains)
         ratios = {name: rmse[name] / oracle[name] for name in references}
         out = {"run": str(run), "env": env_cfg["name"], "model": label, "rows": rows, "updates": budget, "ratios": ratios,
                "geomean": geomean(ratios.values()), "wall_s": wall,
-               "reference_error": reference_error(controller.model, true, states),
-               "force_error": {name: _force_error(controller, data, trainer) for name, data in sets.items()}}
+               "reference_error": reference_error(model, true, states),
+               "force_error": {name: None if controller is None else _force_error(controller, data, trainer)
+                               for name, data in sets.items()}}
         print(f"{run.name}: {label}: ratio {out['geomean']:.3g}, along the splines {out['reference_error']:.4f}, "
-              "force errors "
-              f"{ {k: round(v, 4) for k, v in out['force_error'].items()} }", flush=True)
+              f"force errors {out['force_error']}", flush=True)
         return out
 
-    rows = [row("kept (the run's own fit)", kept, None, int(trainer["updates"]), 0.0)]
+    untrained = fresh_copy(kept)
+    rows = [row(MODEL_FREE, ModelFree(kept.model.n_dof), None, 0, 0.0),
+            row("untrained (the run's DeLaN as its first round started it)", untrained.model, None, 0, 0.0, untrained),
+            row("kept (the run's own fit)", kept.model, None, int(trainer["updates"]), 0.0, kept)]
     for budget in updates:
         for name, data in sets.items():
             controller, started = fresh_copy(kept), time.perf_counter()
             _fit(controller, data, trainer, config["algo"], budget, seed=0, compile=compile)
-            rows.append(row(f"fresh fit on {name}", controller, len(data), budget, time.perf_counter() - started))
+            rows.append(row(f"fresh fit on {name}", controller.model, len(data), budget, time.perf_counter() - started,
+                            controller))
     return rows
 
 
 def render(rows: list[dict], seeds: list[int]) -> str:
     names = [f"spline_{s}" for s in seeds]
     sets = list(rows[0]["force_error"])
+    model_free = [r for r in rows if r["model"] == MODEL_FREE]
+    discriminating = [n for n in names if all(r["ratios"][n] >= 3.0 for r in model_free)]
     lines = [
         "## Which data limit a run's fit? Its buffer's slices and the true model's own data (issue 8)", "",
         f"Command: `{command()}` — {stamp()} — {machine()}. Finished runs (their directories named in the command, "
@@ -128,15 +137,20 @@ def render(rows: list[dict], seeds: list[int]) -> str:
         "batches of each data set. Along the splines: the model's `D qddot + C qdot + G` at the splines' reference "
         "states minus the true model's, RMS over the true torque's RMS. Ratio: RMSE over the true model's under the "
         f"run's final gains on fresh splines drawn like the suite's `spline` (seeds {seeds}; no test reference is "
-        "read).", "",
+        "read). The model-free and untrained rows are the same law and gains on no model and on the run's DeLaN as "
+        "initialised; the black-box MLP ablation is not in a checkpoint, so it is not here (the run's own protocol "
+        "table has it on the test suite).", "",
         f"| run | model | rows | updates | {' | '.join(f'force error: {s}' for s in sets)} | along the splines | "
         f"{' | '.join(names)} | geo. mean |",
         "|---|---|---|---|" + "---|" * (len(sets) + len(names) + 2),
     ]
     for r in rows:
         lines.append(f"| `{Path(r['run']).name}` ({r['env']}) | {r['model']} | {r['rows'] or '-'} | {r['updates']} | "
-                     f"{' | '.join(format(r['force_error'][s], '.3g') for s in sets)} | {r['reference_error']:.3g} | "
+                     f"{' | '.join('-' if r['force_error'][s] is None else format(r['force_error'][s], '.3g') for s in sets)}"
+                     f" | {r['reference_error']:.3g} | "
                      f"{' | '.join(format(r['ratios'][n], '.3g') for n in names)} | {r['geomean']:.3g} |")
+    lines += ["", f"Discriminating splines (the true model >= 3x better than no model under every run's gains): "
+              f"{discriminating}; not discriminating: {[n for n in names if n not in discriminating] or 'none'}."]
     return "\n".join(lines)
 
 

@@ -114,7 +114,11 @@ def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
     # benchmarks/buffer_fit.py: fresh fits on the buffer's slices and on the true model's closed loop
     import buffer_fit
 
-    kept_row, *fits = buffer_fit.diagnose(tmp_path, updates=[3], seeds=[7], spline_duration=6.0)
+    model_free, untrained, kept_row, *fits = buffer_fit.diagnose(tmp_path, updates=[3], seeds=[7], spline_duration=6.0)
+    # the ablation rows: no model predicts no torque (error 1 along the splines) and has no loss to score
+    assert model_free["model"] == buffer_fit.MODEL_FREE and model_free["reference_error"] == pytest.approx(1.0)
+    assert all(v is None for v in model_free["force_error"].values())
+    assert all(v > 0 for v in untrained["force_error"].values()) and untrained["updates"] == 0
     assert [r["model"] for r in fits] == ["fresh fit on whole buffer", "fresh fit on without the identification",
                                           "fresh fit on without the identification and iteration 1",
                                           f"fresh fit on {buffer_fit.TRUE_LOOP}"]
@@ -133,8 +137,10 @@ def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
     true = make_task("planar", {"n_links": 3}).true_model()
     assert buffer_fit.reference_error(true, true, states) < 1e-6
     assert all(r["reference_error"] > 0 for r in (kept_row, *fits))
-    table = buffer_fit.render([kept_row, *fits], seeds=[7]).splitlines()
-    assert sum(line.startswith(f"| `{tmp_path.name}`") for line in table) == 5 and "force error: whole buffer" in table[4]
+    table = buffer_fit.render([model_free, untrained, kept_row, *fits], seeds=[7]).splitlines()
+    assert sum(line.startswith(f"| `{tmp_path.name}`") for line in table) == 7 and "force error: whole buffer" in table[4]
+    discriminates = model_free["ratios"]["spline_7"] >= 3.0
+    assert table[-1].startswith("Discriminating splines") and ("['spline_7']; not" in table[-1]) == discriminates
 
 
 @pytest.mark.slow
