@@ -41,7 +41,7 @@ def closed_loop(task, family: str, shape: str, *, members: int = 8, steps: int =
     the rollout ``[members, steps]`` (episodes that lose track end, and their transitions read ``terminated``)."""
     env = task.env(family, batch_size=members, max_tracking_error=1.0)
     env.set_seed(seed)
-    arm, limit = env.system, env.action_high.double()
+    arm, limit = task.true_model(), env.action_high.double()  # a URDF env has no .system
     n = arm.n_dof
     controller = LyapunovController(arm, **lyapunov_gains(arm, torch.zeros(1, n, dtype=torch.float64), env.control_dt))
     accel = inertia_noise_scale(arm, torch.zeros(1, n, dtype=torch.float64), limit, fraction)
