@@ -11,17 +11,22 @@ from llearn_torchrl.models import DeLaN
                         (3, [True, True, False], "tanh", {"energy_scale": 0.3, "potential_scale": 20.0,
                                                           "learn_energy_scale": True}),
                         (3, [True, False, True], "tanh", {"potential_scale": 5.0, "potential_basis": "multilinear",
-                                                          "basis_scale": "fan_in"})],
-                ids=["arm-like", "mixed-scaled", "learned-scale", "potential-unit", "multilinear-basis"])
+                                                          "basis_scale": "fan_in"}),
+                        (3, [True, False, True], "tanh", {"potential_scale": 5.0, "potential_basis": "chain",
+                                                          "basis_scale": 0.5, "chain_rank": 4})],
+                ids=["arm-like", "mixed-scaled", "learned-scale", "potential-unit", "multilinear-basis", "chain-basis"])
 def model(request):
     n, angular, activation, kwargs = request.param
     model = DeLaN(n, hidden_sizes=(16, 16), angular=angular, activation=activation, **kwargs).double()
     if model.learn_energy_scale:  # away from its initial 0, so every path must carry the factor
         with torch.no_grad():
             model.log_energy_gain.fill_(0.7)
-    if model.potential_basis is not None:  # away from their initial 0, so every path must carry the basis
+    if model.potential_basis == "multilinear":  # away from their initial 0, so every path must carry the basis
         with torch.no_grad():
             model.potential_weights.normal_(generator=torch.Generator().manual_seed(1))
+    if model.potential_basis == "chain":  # the right end away from its initial 0: the basis is no longer zero
+        with torch.no_grad():
+            model.chain_ends[1].normal_(generator=torch.Generator().manual_seed(1))
     return model
 
 
@@ -164,6 +169,47 @@ def test_multilinear_basis_holds_a_chains_gravity_exactly():
     with torch.no_grad():
         scaled.potential_weights.mul_(27 ** 0.5)
         torch.testing.assert_close(scaled.gravity(q_new), model.gravity(q_new))
+
+
+def test_chain_basis_holds_a_planar_chains_gravity_exactly_and_starts_at_zero():
+    """A planar chain's potential -g sum_k mu_k cos(theta_k), theta_k = q_1 + ... + q_k, is a product of one 3 x 3
+    core per joint (the running (cos theta, sin theta) and the sum so far): cores set by hand from the chain's first
+    moments, padded to rank 5, give its G to float precision. That is the span argument, not a fit; the fit's own
+    check is the iiwa's (docs/results.md)."""
+    from llearn_torchrl.envs.planar import PlanarArm
+
+    arm = PlanarArm(3, masses=[1.0, 0.7, 0.4], lengths=[0.7, 0.5, 0.3])
+    model = DeLaN(3, hidden_sizes=(8,), potential_basis="chain").double()
+    q = torch.rand(50, 3, dtype=torch.float64) * 4 - 2
+    assert model.chain_cores.shape == (3, 3, 5, 5)
+    torch.testing.assert_close(model._basis(q, True)[1], torch.zeros(50, 3, dtype=torch.float64))  # starts at zero
+    with torch.no_grad():
+        model.potential_net[-1].weight.zero_()
+        model.potential_net[-1].bias.zero_()
+        cores = torch.zeros(3, 3, 5, 5, dtype=torch.float64)
+        for k, a in enumerate(-arm.g * arm.first_moments):
+            cores[k, 0, 2, 2] = 1.0  # the sum so far carries over
+            cores[k, 1, :2, :2] = torch.eye(2)  # cos q_k: (c, s) -> (c cos q_k, s cos q_k) ...
+            cores[k, 2, 0, 1], cores[k, 2, 1, 0] = 1.0, -1.0  # ... plus sin q_k (-s, c): a rotation by q_k
+            cores[k, 1, 0, 2], cores[k, 2, 1, 2] = a, -a  # the sum gains a cos(theta_k)
+        model.chain_cores.copy_(cores)
+        model.chain_ends.zero_()
+        model.chain_ends[0, 0], model.chain_ends[1, 2] = 1.0, 1.0  # theta_0 = 0; read the sum
+        torch.testing.assert_close(model.gravity(q), arm.gravity(q), atol=1e-9, rtol=1e-9)
+        model.remove_basis()
+        assert model.potential_basis is None and not hasattr(model, "chain_cores")
+        torch.testing.assert_close(model.gravity(q), torch.zeros(50, 3, dtype=torch.float64))
+    with pytest.raises(ValueError, match="chain_rank"):
+        DeLaN(3, potential_basis="chain", chain_rank=0)
+    with pytest.raises(ValueError, match="large_basis"):
+        DeLaN(3, potential_basis="auto", large_basis="fourier")
+    # auto above basis_max_functions with large_basis="chain": a chain at large_basis_scale, the networks unchanged
+    torch.manual_seed(0)
+    plain = DeLaN(7, hidden_sizes=(8,), potential_basis="auto")
+    torch.manual_seed(0)
+    chained = DeLaN(7, hidden_sizes=(8,), potential_basis="auto", large_basis="chain", large_basis_scale=0.5)
+    assert plain.potential_basis is None and (chained.potential_basis, chained.basis_scale) == ("chain", 0.5)
+    assert all(torch.equal(p, chained.state_dict()[k]) for k, p in plain.state_dict().items())
 
 
 def test_auto_basis_is_built_up_to_its_size_limit():

@@ -82,12 +82,21 @@ class DeLaN(LagrangianSystem):
             (:meth:`remove_basis`) where the excitation shows next to no gravity-like force
             (:class:`~llearn_torchrl.trainers.LLearningTrainer`'s ``basis_min_share``; ``basis_auto`` says whether
             the model was asked for ``"auto"``).
+            ``"chain"``: :math:`\hat P_{net}(q) + u^\top M_1(q_1) \cdots M_n(q_n) v` (:meth:`_chain`), one learned
+            ``chain_rank x chain_rank`` core per coordinate, affine in :math:`(\cos q_k, \sin q_k)`: the part of the
+            multilinear span a serial chain's gravity can occupy, exact at rank 5, in :math:`3 n r^2 + 2 r` weights
+            (535 at ``n = 7``, ``r = 5``) where the multilinear basis needs :math:`3^n`.
         basis_max_functions: the largest basis ``"auto"`` builds at ``basis_scale``.
         large_basis_scale: ``"auto"`` above ``basis_max_functions``: ``None`` builds no basis there; a number or
-            ``"fan_in"`` builds it at that scale instead of ``basis_scale`` (``basis_scale`` then holds it).
+            ``"fan_in"`` builds ``large_basis`` at that scale instead of ``basis_scale`` (``basis_scale`` then holds
+            it).
+        large_basis: what ``"auto"`` builds above ``basis_max_functions`` where ``large_basis_scale`` is set:
+            ``"multilinear"`` (the full basis) or ``"chain"``.
+        chain_rank: the chain basis's core size ``r``.
         basis_scale: the factor on :math:`w^\top \phi`: a number, or ``"fan_in"`` for :math:`1/\sqrt{|\phi|}`, which
             keeps an optimiser step on all of :math:`w` (Adam moves each weight by about its learning rate) from
-            moving the potential more as the basis grows.
+            moving the potential more as the basis grows (on the chain basis: the factor on its product,
+            ``"fan_in"`` one over the root of its number of weights).
         inertia_prior: beyond the paper, a constant mass matrix ``[n, n]`` (positive definite, in the plant's units)
             that :math:`\hat D` starts from: a constant offset on the raw factor outputs, chosen so that outputs of
             zero give :math:`\hat R \hat R^\top + \epsilon I = M / s`. The networks then learn how :math:`\hat D(q)`
@@ -123,6 +132,8 @@ class DeLaN(LagrangianSystem):
         basis_scale: float | str = 1.0,
         basis_max_functions: int = 243,
         large_basis_scale: float | str | None = None,
+        large_basis: str = "multilinear",
+        chain_rank: int = 5,
     ) -> None:
         super().__init__()
         if n_dof < 1:
@@ -165,9 +176,14 @@ class DeLaN(LagrangianSystem):
         n_tril = n_dof * (n_dof + 1) // 2
         self.mass_net = self._mlp(n_features, n_tril)
         self.potential_net = self._mlp(n_features, 1)
-        if potential_basis not in (None, "multilinear", "auto"):
-            raise ValueError(
-                f"DeLaN: unknown potential_basis {potential_basis!r}, expected None, 'multilinear' or 'auto'.")
+        if potential_basis not in (None, "multilinear", "chain", "auto"):
+            raise ValueError(f"DeLaN: unknown potential_basis {potential_basis!r}, expected None, 'multilinear', "
+                             "'chain' or 'auto'.")
+        if large_basis not in ("multilinear", "chain"):
+            raise ValueError(f"DeLaN: unknown large_basis {large_basis!r}, expected 'multilinear' or 'chain'.")
+        if int(chain_rank) < 1:
+            raise ValueError(f"DeLaN: chain_rank must be >= 1, got {chain_rank}.")
+        self.chain_rank = int(chain_rank)
         n_basis = 3 ** int(sum(angular)) * 2 ** (n_dof - int(sum(angular)))
         self.basis_auto = potential_basis == "auto"
         for name, value in (("basis_scale", basis_scale), ("large_basis_scale", large_basis_scale)):
@@ -182,11 +198,13 @@ class DeLaN(LagrangianSystem):
             if n_basis <= int(basis_max_functions):
                 potential_basis = "multilinear"
             elif large_basis_scale is not None:
-                potential_basis, basis_scale = "multilinear", large_basis_scale
-        self.potential_basis = potential_basis  # resolved: None or "multilinear"
-        self.basis_scale = basis_scale  # resolved: what an explicit "multilinear" needs to rebuild this model
-        if potential_basis is not None:
+                potential_basis, basis_scale = large_basis, large_basis_scale
+        self.potential_basis = potential_basis  # resolved: None, "multilinear" or "chain"
+        self.basis_scale = basis_scale  # resolved: what an explicit basis needs to rebuild this model
+        if potential_basis == "multilinear":
             self.potential_weights = nn.Parameter(torch.zeros(n_basis))
+        elif potential_basis == "chain":
+            n_basis = self._init_chain(n_dof, self.chain_rank)
         self._basis_factor = n_basis ** -0.5 if basis_scale == "fan_in" else float(basis_scale)
         # Scatter matrix from the packed lower triangle to the flattened n x n factor, diagonal entries first.
         rows, cols = torch.tril_indices(n_dof, n_dof)
@@ -213,8 +231,25 @@ class DeLaN(LagrangianSystem):
         """
         if self.potential_basis is None:
             return
-        del self.potential_weights
+        for name in ("potential_weights", "chain_cores", "chain_ends"):
+            if hasattr(self, name):
+                delattr(self, name)
         self.potential_basis = None
+
+    def _init_chain(self, n: int, r: int) -> int:
+        """The chain basis's parameters (``chain_cores`` ``[n, 3, r, r]``, ``chain_ends`` ``[2, r]``); returns their
+        count. Each core starts at the identity plus a small fixed draw on its ``cos``/``sin`` slots and the right end
+        at zero: the basis starts at zero, as the multilinear one does, and its first gradient (in the right end) is
+        already a function of every coordinate. The draw has a generator of its own, so the networks' weights are the
+        ones a model without the basis gets."""
+        generator = torch.Generator().manual_seed(0)
+        cores = torch.zeros(n, 3, r, r)
+        cores[:, 0] = torch.eye(r)
+        cores[:, 1:] = torch.randn(n, 2, r, r, generator=generator) / r
+        ends = torch.zeros(2, r)
+        ends[0] = torch.randn(r, generator=generator) / r ** 0.5
+        self.chain_cores, self.chain_ends = nn.Parameter(cores), nn.Parameter(ends)
+        return cores.numel() + ends.numel()
 
     def _mlp(self, n_in: int, n_out: int) -> nn.ModuleList:
         sizes = (n_in, *self.hidden_sizes, n_out)
@@ -231,6 +266,8 @@ class DeLaN(LagrangianSystem):
         3.5 :math:`|\phi|` multiply-adds per sample in all, where forming each coordinate's derivative row costs
         :math:`n |\phi|`).
         """
+        if self.potential_basis == "chain":
+            return self._chain(q, with_gradient)
         batch = q.shape[:-1]
         q = q.reshape(-1, self.n_dof)
         factors, slopes = [], []  # the slopes f_k' only where the gradient is asked for
@@ -265,6 +302,40 @@ class DeLaN(LagrangianSystem):
             A = lefts[k].view(-1, sizes[k], rights[k].shape[-1])  # W contracted with the factors before k
             grads.append((slopes[k] * (A * rights[k].unsqueeze(-2)).sum(-1)).sum(-1))
         return value, torch.stack(grads, -1).reshape(*batch, self.n_dof)
+
+    def _chain(self, q: torch.Tensor, with_gradient: bool):
+        r"""The chain basis: :math:`u^\top M_1(q_1) \cdots M_n(q_n) v` with :math:`M_k = A_k + B_k \cos q_k + C_k
+        \sin q_k` (:math:`A_k + B_k q_k` on a linear coordinate), ``r x r`` cores and ends learned, and its gradient.
+
+        A serial chain's gravity potential is :math:`g\, e_z^\top \sum_i m_i T_1 \cdots T_i \tilde c_i`, each
+        homogeneous transform :math:`T_k` affine in :math:`(\cos q_k, \sin q_k)`; with the running sum carried as a
+        fifth coordinate it is exactly such a product at ``r = 5``, whatever the masses and geometry: the multilinear
+        basis's span restricted to what a chain can produce, in :math:`3 n r^2` weights where that basis needs
+        :math:`3^n`. Left and right sweeps give every :math:`\partial_{q_k}` from one pass each.
+        """
+        batch, n = q.shape[:-1], self.n_dof
+        q = q.reshape(-1, n)
+        flags = torch.tensor(self._angular_flags, device=q.device).unsqueeze(0)
+        one, c, s = torch.ones_like(q), torch.cos(q), torch.sin(q)
+        factors = torch.stack([one, torch.where(flags, c, q), torch.where(flags, s, torch.zeros_like(q))], -1)
+        cores = self.chain_cores.to(q.dtype)
+        u, v = self.chain_ends.to(q.dtype)
+        v = v * self._basis_factor  # the factor on the product, through its right end
+        M = torch.einsum("bka,kaij->kbij", factors, cores)  # [n, N, r, r]
+        lefts = [u.expand(q.shape[0], -1)]  # lefts[k] = u^T M_1 ... M_k
+        for k in range(n):
+            lefts.append((lefts[-1].unsqueeze(-2) @ M[k]).squeeze(-2))
+        value = (lefts[-1] @ v).reshape(batch)
+        if not with_gradient:
+            return value, None
+        rights = [v.expand(q.shape[0], -1)]  # then M_k ... M_n v, from the right
+        for k in range(n - 1, 0, -1):
+            rights.append((M[k] @ rights[-1].unsqueeze(-1)).squeeze(-1))
+        rights.reverse()  # rights[k] = M_{k+1} ... M_n v (0-based k)
+        slopes = torch.stack([torch.zeros_like(q), torch.where(flags, -s, one), torch.where(flags, c, torch.zeros_like(q))], -1)
+        dM = torch.einsum("bka,kaij->kbij", slopes, cores)
+        grad = torch.einsum("kbi,kbij,kbj->bk", torch.stack(lefts[:n]), dM, torch.stack(rights))
+        return value, grad.reshape(*batch, n)
 
     # ------------------------------------------------------------- networks
     def _features(self, q: torch.Tensor, with_jacobian: bool):

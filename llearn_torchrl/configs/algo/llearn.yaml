@@ -8,12 +8,16 @@ model:                   # DeLaN, eq. (9)
   diagonal_min: 0.1      # lower bound of R's diagonal: keeps D away from the R -> 0 saddle of R R^T
   learn_energy_scale: false  # learn a factor on the identified energy unit (DeLaN's docstring)
   potential_basis: auto  # null (eq. 9's network) | multilinear (plus w^T (x)_i (1, cos q_i, sin q_i): DeLaN's docstring)
-                         # | auto (multilinear up to basis_max_functions functions, null above; chosen on validation,
+                         # | chain (plus u^T M_1(q_1) ... M_n(q_n) v, cores affine in (cos q_k, sin q_k)) | auto (multilinear up to basis_max_functions functions, null above; chosen on validation,
                          # unused seeds: docs/results.md, potential-basis-auto-selection)
   basis_max_functions: 243  # the largest basis that auto builds (3^5: a 5-link arm)
   basis_scale: 1.0       # the factor on the basis's w^T phi: a number | fan_in (1 / sqrt(number of basis functions))
-  large_basis_scale: null  # auto above basis_max_functions: null = no basis | a number or fan_in = the basis at that
-                           # scale (the iiwa's 2,187 functions; DeLaN's docstring)
+  large_basis_scale: 1.0  # auto above basis_max_functions: null = no basis | a number or fan_in = large_basis at that
+                          # scale (the iiwa: 7 angles; DeLaN's docstring)
+  large_basis: chain     # what auto builds there: multilinear (3^n functions: 2,187 on the iiwa, rejected on
+                         # validation, large-basis-scale-selection) | chain (535 weights on the iiwa; chain at 1.0
+                         # chosen on validation, unused seeds: docs/results.md, large-basis-chain-selection: 0.568)
+  chain_rank: 5          # the chain basis's core size r (5 holds any serial chain's gravity potential exactly)
 loss:                    # DeLaNLoss, eq. (12)
   method: structured     # structured (forward-mode torch.func Jacobians, Christoffel symbols) | hessian (eq. 11
                          # literally: torch.func Hessians of L); the tests prove both give the same value
