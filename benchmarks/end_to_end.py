@@ -8,6 +8,7 @@ break it down, with the test RMSE so speed is not bought with accuracy.
     python benchmarks/end_to_end.py                     # arm (3 seeds), Crazyflie and iiwa (1 seed each)
     python benchmarks/end_to_end.py --protocol paper    # the paper's setting, as issue 6 measured it
     python benchmarks/end_to_end.py --compare-eager     # each run also with algo.loss.compile=false, interleaved
+    python benchmarks/end_to_end.py --skip arm2dof crazyflie --iiwa-seeds 0 1 2 --section e2e-iiwa  # one plant's rows
 
 The runs start from an empty ``torch.compile`` cache, as a new user's first run does: the first run that compiles the
 DeLaN loss (``algo.loss.compile=auto``) pays the full compile, later runs of the same shapes load what it left.
@@ -32,6 +33,7 @@ def main() -> None:
     parser.add_argument("--iiwa-seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--protocol", choices=["split", "paper"], default="split")
     parser.add_argument("--skip", nargs="*", default=[], choices=sorted(TARGETS))
+    parser.add_argument("--section", default="e2e", help="the docs/results.md section the table fills")
     parser.add_argument("--compare-eager", action="store_true",
                         help="run each seed also with algo.loss.compile=false (before it), as a row of its own")
     args = parser.parse_args()
@@ -65,7 +67,7 @@ def main() -> None:
                 data[env + label] = env_runs
                 lines.append(_row(env + label, env, env_runs))
                 print(lines[-1], flush=True)
-    write_section("e2e", "\n".join(lines), data)
+    write_section(args.section, "\n".join(lines), data)
     print("\n".join(lines))
 
 

@@ -43,15 +43,15 @@ def _loss(controller, trainer: dict, compile: bool = False) -> DeLaNLoss:
 
 
 def fresh_copy(kept, seed: int = 0):
-    """A copy of ``kept`` (a controller on a DeLaN) with its networks' weights drawn afresh and its basis's zeroed,
+    """A copy of ``kept`` (a controller on a DeLaN) with its networks' weights drawn afresh and its basis's reset,
     the identification's units and inertia prior kept: the run's model as its first round started it."""
     controller = copy.deepcopy(kept)
     torch.manual_seed(seed)
     for module in controller.model.modules():
         if isinstance(module, torch.nn.Linear):
             module.reset_parameters()
-    if getattr(controller.model, "potential_basis", None) is not None:  # a basis's weights start at zero
-        torch.nn.init.zeros_(controller.model.potential_weights)
+    if getattr(controller.model, "potential_basis", None) is not None:  # a basis's weights as they started
+        controller.model.reset_basis()
     return controller
 
 

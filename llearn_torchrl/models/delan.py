@@ -204,7 +204,9 @@ class DeLaN(LagrangianSystem):
         if potential_basis == "multilinear":
             self.potential_weights = nn.Parameter(torch.zeros(n_basis))
         elif potential_basis == "chain":
-            n_basis = self._init_chain(n_dof, self.chain_rank)
+            cores, ends = self._chain_start(n_dof, self.chain_rank)
+            self.chain_cores, self.chain_ends = nn.Parameter(cores), nn.Parameter(ends)
+            n_basis = cores.numel() + ends.numel()
         self._basis_factor = n_basis ** -0.5 if basis_scale == "fan_in" else float(basis_scale)
         # Scatter matrix from the packed lower triangle to the flattened n x n factor, diagonal entries first.
         rows, cols = torch.tril_indices(n_dof, n_dof)
@@ -236,20 +238,39 @@ class DeLaN(LagrangianSystem):
                 delattr(self, name)
         self.potential_basis = None
 
-    def _init_chain(self, n: int, r: int) -> int:
-        """The chain basis's parameters (``chain_cores`` ``[n, 3, r, r]``, ``chain_ends`` ``[2, r]``); returns their
-        count. Each core starts at the identity plus a small fixed draw on its ``cos``/``sin`` slots and the right end
-        at zero: the basis starts at zero, as the multilinear one does, and its first gradient (in the right end) is
-        already a function of every coordinate. The draw has a generator of its own, so the networks' weights are the
-        ones a model without the basis gets."""
+    def reset_basis(self) -> None:
+        """The basis's weights as a newly built model's (zero on the multilinear basis; the chain's fixed start).
+
+        Examples:
+            >>> model = DeLaN(3, hidden_sizes=(8,), potential_basis="chain")
+            >>> start = model.chain_cores.detach().clone()
+            >>> with torch.no_grad():
+            ...     _ = model.chain_cores.add_(1.0)
+            >>> model.reset_basis()
+            >>> torch.equal(model.chain_cores, start)
+            True
+        """
+        with torch.no_grad():
+            if self.potential_basis == "multilinear":
+                self.potential_weights.zero_()
+            elif self.potential_basis == "chain":
+                cores, ends = self._chain_start(self.n_dof, self.chain_rank)
+                self.chain_cores.copy_(cores)
+                self.chain_ends.copy_(ends)
+
+    @staticmethod
+    def _chain_start(n: int, r: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The chain basis's first ``(cores [n, 3, r, r], ends [2, r])``. Each core starts at the identity plus a
+        small fixed draw on its ``cos``/``sin`` slots and the right end at zero: the basis starts at zero, as the
+        multilinear one does, and its first gradient (in the right end) is already a function of every coordinate.
+        The draw has a generator of its own, so the networks' weights are the ones a model without the basis gets."""
         generator = torch.Generator().manual_seed(0)
         cores = torch.zeros(n, 3, r, r)
         cores[:, 0] = torch.eye(r)
         cores[:, 1:] = torch.randn(n, 2, r, r, generator=generator) / r
         ends = torch.zeros(2, r)
         ends[0] = torch.randn(r, generator=generator) / r ** 0.5
-        self.chain_cores, self.chain_ends = nn.Parameter(cores), nn.Parameter(ends)
-        return cores.numel() + ends.numel()
+        return cores, ends
 
     def _mlp(self, n_in: int, n_out: int) -> nn.ModuleList:
         sizes = (n_in, *self.hidden_sizes, n_out)
