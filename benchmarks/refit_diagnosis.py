@@ -50,7 +50,7 @@ def fresh_copy(kept, seed: int = 0):
     for module in controller.model.modules():
         if isinstance(module, torch.nn.Linear):
             module.reset_parameters()
-    if getattr(controller.model, "potential_basis", None) is not None:  # a basis's weights as they started
+    if hasattr(controller.model, "reset_basis"):  # a DeLaN's basis weights as they started (none: a no-op)
         controller.model.reset_basis()
     return controller
 

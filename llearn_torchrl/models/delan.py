@@ -336,9 +336,9 @@ class DeLaN(LagrangianSystem):
         """
         batch, n = q.shape[:-1], self.n_dof
         q = q.reshape(-1, n)
-        flags = torch.tensor(self._angular_flags, device=q.device).unsqueeze(0)
-        one, c, s = torch.ones_like(q), torch.cos(q), torch.sin(q)
-        factors = torch.stack([one, torch.where(flags, c, q), torch.where(flags, s, torch.zeros_like(q))], -1)
+        flags = self.angular  # the buffer, [n]: broadcasts over the batch
+        zero, one, c, s = torch.zeros_like(q), torch.ones_like(q), torch.cos(q), torch.sin(q)
+        factors = torch.stack([one, torch.where(flags, c, q), torch.where(flags, s, zero)], -1)
         cores = self.chain_cores.to(q.dtype)
         u, v = self.chain_ends.to(q.dtype)
         v = v * self._basis_factor  # the factor on the product, through its right end
@@ -353,7 +353,7 @@ class DeLaN(LagrangianSystem):
         for k in range(n - 1, 0, -1):
             rights.append((M[k] @ rights[-1].unsqueeze(-1)).squeeze(-1))
         rights.reverse()  # rights[k] = M_{k+1} ... M_n v (0-based k)
-        slopes = torch.stack([torch.zeros_like(q), torch.where(flags, -s, one), torch.where(flags, c, torch.zeros_like(q))], -1)
+        slopes = torch.stack([zero, torch.where(flags, -s, one), torch.where(flags, c, zero)], -1)
         dM = torch.einsum("bka,kaij->kbij", slopes, cores)
         grad = torch.einsum("kbi,kbij,kbj->bk", torch.stack(lefts[:n]), dM, torch.stack(rights))
         return value, grad.reshape(*batch, n)
