@@ -13,8 +13,11 @@ from llearn_torchrl.models import DeLaN
                         (3, [True, False, True], "tanh", {"potential_scale": 5.0, "potential_basis": "multilinear",
                                                           "basis_scale": "fan_in"}),
                         (3, [True, False, True], "tanh", {"potential_scale": 5.0, "potential_basis": "chain",
-                                                          "basis_scale": 0.5, "chain_rank": 4})],
-                ids=["arm-like", "mixed-scaled", "learned-scale", "potential-unit", "multilinear-basis", "chain-basis"])
+                                                          "basis_scale": 0.5, "chain_rank": 4}),
+                        (3, [True, False, True], "tanh", {"energy_scale": 0.3, "inertia_basis": "multilinear",
+                                                          "inertia_rows": 4, "potential_basis": "multilinear"})],
+                ids=["arm-like", "mixed-scaled", "learned-scale", "potential-unit", "multilinear-basis", "chain-basis",
+                     "inertia-basis"])
 def model(request):
     n, angular, activation, kwargs = request.param
     model = DeLaN(n, hidden_sizes=(16, 16), angular=angular, activation=activation, **kwargs).double()
@@ -24,6 +27,9 @@ def model(request):
     if model.potential_basis == "multilinear":  # away from their initial 0, so every path must carry the basis
         with torch.no_grad():
             model.potential_weights.normal_(generator=torch.Generator().manual_seed(1))
+    if model.inertia_basis is not None:  # F^T F as large as the factor's R R^T, so every path must carry it
+        with torch.no_grad():
+            model.inertia_weights.mul_(30.0)
     if model.potential_basis == "chain":  # the right end away from its initial 0: the basis is no longer zero
         with torch.no_grad():
             model.chain_ends[1].normal_(generator=torch.Generator().manual_seed(1))
@@ -169,6 +175,59 @@ def test_multilinear_basis_holds_a_chains_gravity_exactly():
     with torch.no_grad():
         scaled.potential_weights.mul_(27 ** 0.5)
         torch.testing.assert_close(scaled.gravity(q_new), model.gravity(q_new))
+
+
+def test_inertia_basis_holds_a_planar_chains_mass_matrix_exactly():
+    """A planar chain's kinetic energy is sum_k |F_k(q) qdot|^2 / 2, F_k = (sqrt(m_k) times link k's centre-of-mass
+    velocity in its own frame; sqrt(I_k) times its rate): each entry a sum of cos / sin of q_{i+1} + ... + q_k, so
+    multilinear. A least-squares fit of such F's (built from the chain's geometry, not from its mass matrix) on the
+    model's own basis leaves no residual, and F^T F is the arm's D at other states. That is the span argument, not a
+    training run: the training's figures are in docs/results.md."""
+    from llearn_torchrl.envs.planar import PlanarArm
+
+    masses, lengths = torch.tensor([1.0, 0.7, 0.4], dtype=torch.float64), torch.tensor([0.7, 0.5, 0.3], dtype=torch.float64)
+    arm = PlanarArm(3, masses=masses.tolist(), lengths=lengths.tolist())
+    model = DeLaN(3, hidden_sizes=(8,), inertia_basis="multilinear").double()
+    assert model.inertia_weights.shape == (27, 9, 3)
+
+    def chain_F(q):  # [N, 3 links x 3 rows, 3]
+        theta = q.cumsum(-1)
+        F = torch.zeros(q.shape[0], 3, 3, 3, dtype=torch.float64)
+        for k in range(3):
+            arms = torch.cat([lengths[:k], lengths[k:k + 1] / 2])  # each link's lever to link k's centre of mass
+            for j in range(k + 1):
+                rel = theta[:, j:k + 1] - theta[:, k:k + 1]
+                F[:, k, 0, j] = masses[k].sqrt() * (arms[j:] * rel.cos()).sum(-1)
+                F[:, k, 1, j] = masses[k].sqrt() * (arms[j:] * rel.sin()).sum(-1)
+                F[:, k, 2, j] = (masses[k] * lengths[k] ** 2 / 12).sqrt()
+        return F.flatten(1, 2)
+
+    q = torch.rand(200, 3, dtype=torch.float64) * 6 - 3
+    phi, _ = model._multilinear(q, False)
+    fit = torch.linalg.lstsq(phi, chain_F(q).flatten(1))
+    torch.testing.assert_close(phi @ fit.solution, chain_F(q).flatten(1), atol=1e-10, rtol=0)  # in the span
+    with torch.no_grad():
+        model.inertia_weights.copy_(fit.solution.view(27, 9, 3) / model._inertia_factor)
+    fresh = torch.rand(50, 3, dtype=torch.float64) * 6 - 3
+    F = model._inertia(fresh, False)[0]
+    torch.testing.assert_close(F.transpose(-1, -2) @ F, arm.mass_matrix(fresh), atol=1e-9, rtol=1e-9)
+    model.reset_basis()
+    torch.testing.assert_close(model.inertia_weights, DeLaN._inertia_start(27, 9, 3).double())
+    # auto: built up to basis_max_functions functions, none above (the iiwa's 2,187); the networks unchanged
+    torch.manual_seed(0)
+    plain = DeLaN(7, hidden_sizes=(8,))
+    torch.manual_seed(0)
+    auto = DeLaN(7, hidden_sizes=(8,), inertia_basis="auto")
+    assert auto.inertia_basis is None and all(torch.equal(p, auto.state_dict()[k]) for k, p in plain.state_dict().items())
+    torch.manual_seed(0)
+    small = DeLaN(2, hidden_sizes=(8,), inertia_basis="auto")
+    torch.manual_seed(0)
+    assert small.inertia_basis == "multilinear" and all(
+        torch.equal(p, small.state_dict()[k]) for k, p in DeLaN(2, hidden_sizes=(8,)).state_dict().items())
+    with pytest.raises(ValueError, match="inertia_basis"):
+        DeLaN(3, inertia_basis="chain")
+    with pytest.raises(ValueError, match="inertia_rows"):
+        DeLaN(3, inertia_basis="multilinear", inertia_rows=0)
 
 
 def test_chain_basis_holds_a_planar_chains_gravity_exactly_and_starts_at_zero():

@@ -93,6 +93,18 @@ class DeLaN(LagrangianSystem):
         large_basis: what ``"auto"`` builds above ``basis_max_functions`` where ``large_basis_scale`` is set:
             ``"multilinear"`` (the full basis) or ``"chain"``.
         chain_rank: the chain basis's core size ``r``.
+        inertia_basis: beyond the paper, ``None`` (:math:`\hat D` is the network's factor alone, eq. 13) or
+            ``"multilinear"``: :math:`\hat D = s\,(\hat R \hat R^\top + F^\top F + \epsilon I)` with
+            :math:`F(q) = c \sum_f \phi_f(q) W_f` (:meth:`_inertia`), :math:`\phi` the potential's multilinear basis
+            and each :math:`W_f` a learned ``inertia_rows x n`` matrix. A serial chain's kinetic energy is
+            :math:`\tfrac12 \sum_k \lVert \sqrt{\mathcal M_k} J_k(q) \dot q \rVert^2`, with link ``k``'s body
+            Jacobian :math:`J_k` a product of one rotation per joint before it, so multilinear in the
+            :math:`(\cos q_i, \sin q_i)`: its mass matrix is such an :math:`F^\top F` exactly (3 rows per link of a
+            planar chain, 6 of a spatial one; a drone's Euler-rate map, 3 rows), positive semi-definite by
+            construction, whatever the masses and geometry. ``"auto"``: ``"multilinear"`` where the basis has at most
+            ``basis_max_functions`` functions, ``None`` above (the iiwa's 2,187 would need 92k weights per row
+            block).
+        inertia_rows: the rows of :math:`F` (``None``: ``3 n``).
         basis_scale: the factor on :math:`w^\top \phi`: a number, or ``"fan_in"`` for :math:`1/\sqrt{|\phi|}`, which
             keeps an optimiser step on all of :math:`w` (Adam moves each weight by about its learning rate) from
             moving the potential more as the basis grows (on the chain basis: the factor on its product,
@@ -134,6 +146,8 @@ class DeLaN(LagrangianSystem):
         large_basis_scale: float | str | None = None,
         large_basis: str = "multilinear",
         chain_rank: int = 5,
+        inertia_basis: str | None = None,
+        inertia_rows: int | None = None,
     ) -> None:
         super().__init__()
         if n_dof < 1:
@@ -208,6 +222,21 @@ class DeLaN(LagrangianSystem):
             self.chain_cores, self.chain_ends = nn.Parameter(cores), nn.Parameter(ends)
             n_basis = cores.numel() + ends.numel()
         self._basis_factor = n_basis ** -0.5 if basis_scale == "fan_in" else float(basis_scale)
+        if inertia_basis not in (None, "multilinear", "auto"):
+            raise ValueError(f"DeLaN: unknown inertia_basis {inertia_basis!r}, expected None, 'multilinear' or "
+                             "'auto'.")
+        n_functions = 3 ** int(sum(angular)) * 2 ** (n_dof - int(sum(angular)))
+        if inertia_basis == "auto":
+            inertia_basis = "multilinear" if n_functions <= int(basis_max_functions) else None
+        self.inertia_basis = inertia_basis  # resolved: None or "multilinear"
+        self.inertia_rows = 3 * n_dof if inertia_rows is None else int(inertia_rows)
+        if self.inertia_rows < 1:
+            raise ValueError(f"DeLaN: inertia_rows must be >= 1 or None, got {inertia_rows}.")
+        if inertia_basis is not None:
+            self.inertia_weights = nn.Parameter(self._inertia_start(n_functions, self.inertia_rows, n_dof))
+        # 1 / sqrt(sum_f phi_f^2) (each angle's factor (1, cos, sin) has squared norm 2): F's entries start at the
+        # weights' scale, whatever n
+        self._inertia_factor = 2.0 ** (-0.5 * int(sum(angular)))
         # Scatter matrix from the packed lower triangle to the flattened n x n factor, diagonal entries first.
         rows, cols = torch.tril_indices(n_dof, n_dof)
         order = torch.cat([torch.nonzero(rows == cols).flatten(), torch.nonzero(rows != cols).flatten()])
@@ -239,7 +268,8 @@ class DeLaN(LagrangianSystem):
         self.potential_basis = None
 
     def reset_basis(self) -> None:
-        """The basis's weights as a newly built model's (zero on the multilinear basis; the chain's fixed start).
+        """The bases' weights as a newly built model's (zero on the multilinear basis; the chain's and the inertia
+        basis's fixed starts).
 
         Examples:
             >>> model = DeLaN(3, hidden_sizes=(8,), potential_basis="chain")
@@ -257,6 +287,8 @@ class DeLaN(LagrangianSystem):
                 cores, ends = self._chain_start(self.n_dof, self.chain_rank)
                 self.chain_cores.copy_(cores)
                 self.chain_ends.copy_(ends)
+            if self.inertia_basis is not None:
+                self.inertia_weights.copy_(self._inertia_start(*self.inertia_weights.shape))
 
     @staticmethod
     def _chain_start(n: int, r: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -271,6 +303,47 @@ class DeLaN(LagrangianSystem):
         ends = torch.zeros(2, r)
         ends[0] = torch.randn(r, generator=generator) / r ** 0.5
         return cores, ends
+
+    @staticmethod
+    def _inertia_start(functions: int, rows: int, n: int) -> torch.Tensor:
+        r"""The inertia basis's first weights ``[functions, rows, n]``: a small fixed draw (std 0.03, a generator of its
+        own, so the networks' weights are a model without it's). Not zero: :math:`F^\top F` has no gradient at
+        :math:`F = 0`. :math:`F^\top F` then starts near ``rows * 1e-3`` in the energy unit, next to the factor's
+        :math:`\hat R \hat R^\top` of order one."""
+        return torch.randn(functions, rows, n, generator=torch.Generator().manual_seed(1)) * 0.03
+
+    def _multilinear(self, q: torch.Tensor, with_gradient: bool):
+        r"""The full multilinear basis :math:`\phi(q)` ``[N, K]`` over ``q [N, n]`` and, optionally, its derivative
+        :math:`\partial_{q_k} \phi` ``[n, N, K]`` (the inertia basis needs every function's, not one contraction)."""
+        factors, slopes = [], []
+        for k in range(self.n_dof):
+            qk = q[:, k:k + 1]
+            one, zero = torch.ones_like(qk), torch.zeros_like(qk)
+            if self._angular_flags[k]:
+                c, s = torch.cos(qk), torch.sin(qk)
+                factors.append(torch.cat([one, c, s], -1))
+                slopes.append(torch.cat([zero, -s, c], -1))
+            else:
+                factors.append(torch.cat([one, qk], -1))
+                slopes.append(torch.cat([zero, one], -1))
+
+        def product(parts):
+            out = parts[0]
+            for part in parts[1:]:
+                out = (out.unsqueeze(-1) * part.unsqueeze(-2)).flatten(-2)
+            return out
+
+        phi = product(factors)
+        if not with_gradient:
+            return phi, None
+        return phi, torch.stack([product([*factors[:k], slopes[k], *factors[k + 1:]]) for k in range(self.n_dof)])
+
+    def _inertia(self, q: torch.Tensor, with_gradient: bool):
+        r"""The inertia basis's :math:`F(q)` ``[N, m, n]`` over ``q`` flattened to ``[N, n]``, the weights as
+        ``[K, m n]`` (times the factor) and, optionally, :math:`\partial_{q_k} \phi` ``[n, N, K]``."""
+        phi, dphi = self._multilinear(q.reshape(-1, self.n_dof), with_gradient)
+        W = self.inertia_weights.to(q.dtype).flatten(1) * self._inertia_factor
+        return (phi @ W).unflatten(-1, (self.inertia_rows, self.n_dof)), W, dphi
 
     def _mlp(self, n_in: int, n_out: int) -> nn.ModuleList:
         sizes = (n_in, *self.hidden_sizes, n_out)
@@ -501,10 +574,15 @@ class DeLaN(LagrangianSystem):
         return self._energy_scale
 
     def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
-        r""":math:`\hat D(q) = \hat R \hat R^\top + \epsilon I` (eq. 13), ``[*B, n, n]``."""
+        r""":math:`\hat D(q) = \hat R \hat R^\top + \epsilon I` (eq. 13; plus :math:`F^\top F` with an inertia
+        basis), ``[*B, n, n]``."""
         R, _, _ = self._factor(self._features(q, False)[0], None)
         eye = torch.eye(self.n_dof, dtype=q.dtype, device=q.device)
-        return self.scale() * (R @ R.transpose(-1, -2) + self.epsilon * eye)
+        D = R @ R.transpose(-1, -2) + self.epsilon * eye
+        if self.inertia_basis is not None:
+            F = self._inertia(q, False)[0]
+            D = D + (F.transpose(-1, -2) @ F).reshape(D.shape)
+        return self.scale() * D
 
     def potential(self, q: torch.Tensor) -> torch.Tensor:
         r"""Potential energy :math:`\hat P_\xi(q)`, ``[*B]``."""
@@ -527,6 +605,9 @@ class DeLaN(LagrangianSystem):
         if self.potential_basis is not None:
             potential = potential + self._basis(q, False)[0]
         kinetic = 0.5 * (v.square().sum(-1) + self.epsilon * qdot.square().sum(-1))
+        if self.inertia_basis is not None:
+            F = self._inertia(q, False)[0]
+            kinetic = kinetic + 0.5 * (F @ qdot.reshape(-1, self.n_dof, 1)).square().sum((-1, -2)).reshape(kinetic.shape)
         return self.scale() * (kinetic - self._ratio * potential)
 
     def terms(self, q: torch.Tensor, qdot: torch.Tensor):
@@ -548,11 +629,43 @@ class DeLaN(LagrangianSystem):
         D_dot = (qdot_k[..., None, None] * dD).sum(0)  # sum_k qdot_k dD_k
         M = (dD @ qdot.unsqueeze(-1)).squeeze(-1).movedim(0, -2)  # M[..., a, c] = (dD_a qdot)_c
         C = 0.5 * (D_dot + M.transpose(-1, -2) - M)
+        if self.inertia_basis is not None:
+            D, C = self._inertia_terms(q, qdot, D, C, scale)
         _, jP = self._run(self.potential_net, x, jx, value=False)
         G = jP.squeeze(-1).movedim(0, -1)
         if self.potential_basis is not None:
             G = G + self._basis(q, True)[1]
         return D, C, (scale * self._ratio) * G
+
+    def _inertia_terms(self, q, qdot, D, C, scale):
+        r"""``D``, ``C`` plus the inertia basis's :math:`F^\top F` and its Christoffel term (as in :meth:`terms`)."""
+        n = self.n_dof
+        F, W, dphi = self._inertia(q, True)
+        qd = qdot.reshape(-1, n)
+        dF = (dphi @ W).unflatten(-1, (self.inertia_rows, n))  # [n, N, m, n]: d F / d q_k
+        FdF = F.transpose(-1, -2) @ dF
+        dD = FdF + FdF.transpose(-1, -2)  # dD[k] = d (F^T F) / d q_k
+        D_dot = (qd.movedim(-1, 0)[..., None, None] * dD).sum(0)
+        M = (dD @ qd.unsqueeze(-1)).squeeze(-1).movedim(0, -2)
+        C_F = 0.5 * (D_dot + M.transpose(-1, -2) - M)
+        return D + scale * (F.transpose(-1, -2) @ F).reshape(D.shape), C + scale * C_F.reshape(C.shape)
+
+    def _inertia_force(self, q, qdot, qddot):
+        r"""The inertia basis's share of :math:`\hat u` (in the energy unit): with :math:`a = F \dot q`,
+        :math:`F^\top F \ddot q + \dot F^\top a + F^\top \dot F \dot q - (\partial_q a)^\top a`, which is
+        :math:`\tfrac{d}{dt} \partial_{\dot q} T_F - \partial_q T_F` of :math:`T_F = \tfrac12 \lVert F \dot q
+        \rVert^2`; :math:`\dot F` and :math:`(\partial_q a)^\top a` are one contraction each of the weights with
+        :math:`\partial \phi`, no per-coordinate :math:`\partial_{q_k} F`."""
+        n, m = self.n_dof, self.inertia_rows
+        F, W, dphi = self._inertia(q, True)
+        qd, qdd = qdot.reshape(-1, n, 1), qddot.reshape(-1, n, 1)
+        a = F @ qd  # [N, m, 1]
+        F_dot = ((dphi.permute(1, 2, 0) @ qd).squeeze(-1) @ W).unflatten(-1, (m, n))  # phi's rate along qdot
+        h = (a @ qd.transpose(-1, -2)).flatten(1) @ W.T  # [N, K]: sum_{m, n} W_fmn a_m qdot_n
+        pulled = (dphi * h).sum(-1).T  # [N, n]: (d a / d q)^T a
+        Ft = F.transpose(-1, -2)
+        force = (Ft @ (F @ qdd) + F_dot.transpose(-1, -2) @ a + Ft @ (F_dot @ qd)).squeeze(-1) - pulled
+        return force.reshape(q.shape)
 
     def inverse_dynamics(self, q, qdot, qddot, method: str = "structured") -> torch.Tensor:
         r"""The generalised force :math:`\hat u` that produces ``qddot`` at ``(q, qdot)`` (eq. 11).
@@ -605,7 +718,10 @@ class DeLaN(LagrangianSystem):
             grad_q = grad_q - self._ratio.to(q.dtype) * self._basis(q, True)[1]
         inertial = (R @ (Rt @ qddot.unsqueeze(-1))).squeeze(-1) + self.epsilon * qddot
         coriolis = (R_dot @ v + R @ (R_dot.transpose(-1, -2) @ qdot_c)).squeeze(-1)
-        return self.scale() * (inertial + coriolis - grad_q)
+        force = inertial + coriolis - grad_q
+        if self.inertia_basis is not None:
+            force = force + self._inertia_force(q, qdot, qddot)
+        return self.scale() * force
 
     def _inverse_dynamics_hessian(self, q, qdot, qddot):
         r"""Eq. (11) as one Hessian-vector product of :math:`\hat L`, reverse mode over reverse mode, on the whole batch.

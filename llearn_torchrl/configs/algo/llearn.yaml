@@ -18,6 +18,11 @@ model:                   # DeLaN, eq. (9)
                          # validation, large-basis-scale-selection) | chain (535 weights on the iiwa; chain at 1.0
                          # chosen on validation, unused seeds: docs/results.md, large-basis-chain-selection: 0.568)
   chain_rank: 5          # the chain basis's core size r (5 holds any serial chain's gravity potential exactly)
+  inertia_basis: auto    # null (D-hat = R R^T + eps I, eq. 13) | multilinear (plus F^T F, F(q) = sum_f phi_f(q) W_f on
+                         # the multilinear basis: any serial chain's mass matrix exactly; DeLaN's docstring) | auto
+                         # (multilinear up to basis_max_functions functions, null above: the iiwa gets none). auto
+                         # chosen on validation, unused seeds (docs/results.md, inertia-basis-selection: 0.960)
+  inertia_rows: null     # F's rows (null: 3 n)
 loss:                    # DeLaNLoss, eq. (12)
   method: structured     # structured (forward-mode torch.func Jacobians, Christoffel symbols) | hessian (eq. 11
                          # literally: torch.func Hessians of L); the tests prove both give the same value
