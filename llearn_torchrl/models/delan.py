@@ -312,9 +312,9 @@ class DeLaN(LagrangianSystem):
         :math:`\hat R \hat R^\top` of order one."""
         return torch.randn(functions, rows, n, generator=torch.Generator().manual_seed(1)) * 0.03
 
-    def _multilinear(self, q: torch.Tensor, with_gradient: bool):
-        r"""The full multilinear basis :math:`\phi(q)` ``[N, K]`` over ``q [N, n]`` and, optionally, its derivative
-        :math:`\partial_{q_k} \phi` ``[n, N, K]`` (the inertia basis needs every function's, not one contraction)."""
+    def _factors(self, q: torch.Tensor, with_gradient: bool):
+        """Each coordinate's factor ``(1, cos q_k, sin q_k)`` (``(1, q_k)`` on a linear one) over ``q [N, n]``, and
+        their slopes ``f_k'`` where the gradient is asked for (an empty list otherwise)."""
         factors, slopes = [], []
         for k in range(self.n_dof):
             qk = q[:, k:k + 1]
@@ -322,10 +322,18 @@ class DeLaN(LagrangianSystem):
             if self._angular_flags[k]:
                 c, s = torch.cos(qk), torch.sin(qk)
                 factors.append(torch.cat([one, c, s], -1))
-                slopes.append(torch.cat([zero, -s, c], -1))
+                if with_gradient:
+                    slopes.append(torch.cat([zero, -s, c], -1))
             else:
                 factors.append(torch.cat([one, qk], -1))
-                slopes.append(torch.cat([zero, one], -1))
+                if with_gradient:
+                    slopes.append(torch.cat([zero, one], -1))
+        return factors, slopes
+
+    def _multilinear(self, q: torch.Tensor, with_gradient: bool):
+        r"""The full multilinear basis :math:`\phi(q)` ``[N, K]`` over ``q [N, n]`` and, optionally, its derivative
+        :math:`\partial_{q_k} \phi` ``[n, N, K]`` (the inertia basis needs every function's, not one contraction)."""
+        factors, slopes = self._factors(q, with_gradient)
 
         def product(parts):
             out = parts[0]
@@ -364,18 +372,7 @@ class DeLaN(LagrangianSystem):
             return self._chain(q, with_gradient)
         batch = q.shape[:-1]
         q = q.reshape(-1, self.n_dof)
-        factors, slopes = [], []  # the slopes f_k' only where the gradient is asked for
-        for k in range(self.n_dof):
-            qk = q[:, k:k + 1]
-            if self._angular_flags[k]:
-                c, s = torch.cos(qk), torch.sin(qk)
-                factors.append(torch.cat([torch.ones_like(qk), c, s], -1))
-                if with_gradient:
-                    slopes.append(torch.cat([torch.zeros_like(qk), -s, c], -1))
-            else:
-                factors.append(torch.cat([torch.ones_like(qk), qk], -1))
-                if with_gradient:
-                    slopes.append(torch.cat([torch.zeros_like(qk), torch.ones_like(qk)], -1))
+        factors, slopes = self._factors(q, with_gradient)
         sizes = [f.shape[-1] for f in factors]
         w = self.potential_weights.to(q.dtype) * self._basis_factor
         lefts = [w.view(sizes[0], -1)]  # A_0 = W, its first axis apart; then A_k: [N, rest], rest = the axes after k
