@@ -307,7 +307,7 @@ class DeLaN(LagrangianSystem):
     @staticmethod
     def _inertia_start(functions: int, rows: int, n: int) -> torch.Tensor:
         r"""The inertia basis's first weights ``[functions, rows, n]``: a small fixed draw (std 0.03, a generator of its
-        own, so the networks' weights are a model without it's). Not zero: :math:`F^\top F` has no gradient at
+        own, so the networks get the weights a model without the basis gets). Not zero: :math:`F^\top F` has no gradient at
         :math:`F = 0`. :math:`F^\top F` then starts near ``rows * 1e-3`` in the energy unit, next to the factor's
         :math:`\hat R \hat R^\top` of order one."""
         return torch.randn(functions, rows, n, generator=torch.Generator().manual_seed(1)) * 0.03
