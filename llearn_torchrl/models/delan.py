@@ -198,7 +198,7 @@ class DeLaN(LagrangianSystem):
         if int(chain_rank) < 1:
             raise ValueError(f"DeLaN: chain_rank must be >= 1, got {chain_rank}.")
         self.chain_rank = int(chain_rank)
-        n_basis = 3 ** int(sum(angular)) * 2 ** (n_dof - int(sum(angular)))
+        n_functions = n_basis = 3 ** int(sum(angular)) * 2 ** (n_dof - int(sum(angular)))  # the multilinear basis's
         self.basis_auto = potential_basis == "auto"
         for name, value in (("basis_scale", basis_scale), ("large_basis_scale", large_basis_scale)):
             if value is None and name == "large_basis_scale":
@@ -225,7 +225,6 @@ class DeLaN(LagrangianSystem):
         if inertia_basis not in (None, "multilinear", "auto"):
             raise ValueError(f"DeLaN: unknown inertia_basis {inertia_basis!r}, expected None, 'multilinear' or "
                              "'auto'.")
-        n_functions = 3 ** int(sum(angular)) * 2 ** (n_dof - int(sum(angular)))
         if inertia_basis == "auto":
             inertia_basis = "multilinear" if n_functions <= int(basis_max_functions) else None
         self.inertia_basis = inertia_basis  # resolved: None or "multilinear"
@@ -622,30 +621,27 @@ class DeLaN(LagrangianSystem):
         D = scale * (R @ Rt + self.epsilon * torch.eye(n, dtype=q.dtype, device=q.device))
         dR_Rt = scale * (dR @ Rt)
         dD = dR_Rt + dR_Rt.transpose(-1, -2)  # dD[k, ..., i, j] = d D_ij / d q_k
+        if self.inertia_basis is not None:  # plus F^T F and its derivatives, then one Christoffel step for both
+            FtF, dFtF = self._inertia_gram(q)
+            D = D + scale * FtF.reshape(D.shape)
+            dD = dD + scale * dFtF.reshape(dD.shape)
         qdot_k = qdot.movedim(-1, 0)
         D_dot = (qdot_k[..., None, None] * dD).sum(0)  # sum_k qdot_k dD_k
         M = (dD @ qdot.unsqueeze(-1)).squeeze(-1).movedim(0, -2)  # M[..., a, c] = (dD_a qdot)_c
         C = 0.5 * (D_dot + M.transpose(-1, -2) - M)
-        if self.inertia_basis is not None:
-            D, C = self._inertia_terms(q, qdot, D, C, scale)
         _, jP = self._run(self.potential_net, x, jx, value=False)
         G = jP.squeeze(-1).movedim(0, -1)
         if self.potential_basis is not None:
             G = G + self._basis(q, True)[1]
         return D, C, (scale * self._ratio) * G
 
-    def _inertia_terms(self, q, qdot, D, C, scale):
-        r"""``D``, ``C`` plus the inertia basis's :math:`F^\top F` and its Christoffel term (as in :meth:`terms`)."""
+    def _inertia_gram(self, q):
+        r"""The inertia basis's :math:`F^\top F` ``[N, n, n]`` over ``q`` flattened to ``[N, n]``, and its derivatives
+        ``[n, N, n, n]`` (index ``k``: :math:`\partial_{q_k}`), in the energy unit, for :meth:`terms`."""
         n = self.n_dof
         F, W, dphi = self._inertia(q, True)
-        qd = qdot.reshape(-1, n)
-        dF = (dphi @ W).unflatten(-1, (self.inertia_rows, n))  # [n, N, m, n]: d F / d q_k
-        FdF = F.transpose(-1, -2) @ dF
-        dD = FdF + FdF.transpose(-1, -2)  # dD[k] = d (F^T F) / d q_k
-        D_dot = (qd.movedim(-1, 0)[..., None, None] * dD).sum(0)
-        M = (dD @ qd.unsqueeze(-1)).squeeze(-1).movedim(0, -2)
-        C_F = 0.5 * (D_dot + M.transpose(-1, -2) - M)
-        return D + scale * (F.transpose(-1, -2) @ F).reshape(D.shape), C + scale * C_F.reshape(C.shape)
+        FdF = F.transpose(-1, -2) @ (dphi @ W).unflatten(-1, (self.inertia_rows, n))  # F^T dF / dq_k
+        return F.transpose(-1, -2) @ F, FdF + FdF.transpose(-1, -2)
 
     def _inertia_force(self, q, qdot, qddot):
         r"""The inertia basis's share of :math:`\hat u` (in the energy unit): with :math:`a = F \dot q`,
