@@ -174,12 +174,15 @@ def bench_training_update(repeats):
     from llearn_torchrl.trainers import make_optimizer, make_replay_buffer
 
     rows = []
-    for n, label in ((2, "the arm"), (5, "a 5-link arm, 243-function potential and inertia bases")):
+    cli = {"potential_basis": "auto", "inertia_basis": "auto"}  # the CLI's bases
+    chain = {**cli, "large_basis_scale": 1.0, "large_basis": "chain", "large_inertia_basis": "chain"}
+    for n, label, kwargs in ((2, "the arm", cli), (5, "a 5-link arm, 243-function potential and inertia bases", cli),
+                             (7, "the iiwa's chain potential, chain inertia basis (not the CLI's default)", chain)):
         buffer = make_replay_buffer(100_000, 512)
         buffer.extend(_random_transitions(n, 20_000))
 
         def update_step(compiled: bool):
-            model = make_model(n, potential_basis="auto", inertia_basis="auto")  # the CLI's bases
+            model = make_model(n, **kwargs)
             loss = DeLaNLoss(model, control_dt=1 / 48, compile=compiled)
             opt = make_optimizer(model, lr=1e-4)
 

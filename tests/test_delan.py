@@ -15,9 +15,11 @@ from llearn_torchrl.models import DeLaN
                         (3, [True, False, True], "tanh", {"potential_scale": 5.0, "potential_basis": "chain",
                                                           "basis_scale": 0.5, "chain_rank": 4}),
                         (3, [True, False, True], "tanh", {"energy_scale": 0.3, "inertia_basis": "multilinear",
-                                                          "inertia_rows": 4, "potential_basis": "multilinear"})],
+                                                          "inertia_rows": 4, "potential_basis": "multilinear"}),
+                        (4, [True, False, True, True], "tanh", {"energy_scale": 0.3, "inertia_basis": "chain",
+                                                                "inertia_rank": 3})],
                 ids=["arm-like", "mixed-scaled", "learned-scale", "potential-unit", "multilinear-basis", "chain-basis",
-                     "inertia-basis"])
+                     "inertia-basis", "inertia-chain"])
 def model(request):
     n, angular, activation, kwargs = request.param
     model = DeLaN(n, hidden_sizes=(16, 16), angular=angular, activation=activation, **kwargs).double()
@@ -27,9 +29,13 @@ def model(request):
     if model.potential_basis == "multilinear":  # away from their initial 0, so every path must carry the basis
         with torch.no_grad():
             model.potential_weights.normal_(generator=torch.Generator().manual_seed(1))
-    if model.inertia_basis is not None:  # F^T F as large as the factor's R R^T, so every path must carry it
+    if model.inertia_basis == "multilinear":  # F^T F as large as the factor's R R^T, so every path must carry it
         with torch.no_grad():
             model.inertia_weights.mul_(30.0)
+    if model.inertia_basis == "chain":  # the same, and the joint maps well away from the identity
+        with torch.no_grad():
+            model.inertia_out.mul_(30.0)
+            model.inertia_cores.normal_(generator=torch.Generator().manual_seed(3))
     if model.potential_basis == "chain":  # the right end away from its initial 0: the basis is no longer zero
         with torch.no_grad():
             model.chain_ends[1].normal_(generator=torch.Generator().manual_seed(1))
@@ -225,9 +231,54 @@ def test_inertia_basis_holds_a_planar_chains_mass_matrix_exactly():
     assert small.inertia_basis == "multilinear" and all(
         torch.equal(p, small.state_dict()[k]) for k, p in DeLaN(2, hidden_sizes=(8,)).state_dict().items())
     with pytest.raises(ValueError, match="inertia_basis"):
-        DeLaN(3, inertia_basis="chain")
+        DeLaN(3, inertia_basis="tree")
+    with pytest.raises(ValueError, match="large_inertia_basis"):
+        DeLaN(3, large_inertia_basis="multilinear")
+    with pytest.raises(ValueError, match="inertia_rank"):
+        DeLaN(3, inertia_basis="chain", inertia_rank=0)
     with pytest.raises(ValueError, match="inertia_rows"):
         DeLaN(3, inertia_basis="multilinear", inertia_rows=0)
+
+
+def test_chain_inertia_basis_holds_a_planar_chains_mass_matrix_exactly():
+    """The body-frame velocity recursion of a planar chain, V_k = (omega, v_x, v_y) of link k in its own frame:
+    omega_k = omega_{k-1} + qdot_k and v_k = R(q_k)^T (v_{k-1} + omega_{k-1} x l_{k-1}), each map affine in
+    (cos q_k, sin q_k); S_k maps V_k to sqrt(m_k) times the centre of mass's velocity and sqrt(I_k) omega_k. Maps set
+    by hand from the chain's geometry (not from its mass matrix) give F^T F = the arm's D, so r = 3 holds any planar
+    chain; auto builds the chain above basis_max_functions only where large_inertia_basis asks for it."""
+    from llearn_torchrl.envs.planar import PlanarArm
+
+    masses, lengths = [1.0, 0.7, 0.4, 0.3], [0.7, 0.5, 0.3, 0.4]
+    arm = PlanarArm(4, masses=masses, lengths=lengths)
+    model = DeLaN(4, hidden_sizes=(8,), inertia_basis="chain", inertia_rank=3).double()
+    assert model.inertia_rows == 12 and model.inertia_cores.shape == (4, 3, 3, 3)
+    f64 = {"dtype": torch.float64}
+    cores, motion, out = torch.zeros(4, 3, 3, 3, **f64), torch.zeros(4, 3, **f64), torch.zeros(4, 3, 3, **f64)
+    for k in range(4):
+        motion[k, 0] = 1.0
+        if k:  # (omega, v) -> (omega, R(q_k)^T (v + omega e_z x (l, 0)))
+            lever = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [lengths[k - 1], 0.0, 1.0]], **f64)
+            for slot, rot in ((1, [[1.0, 0.0], [0.0, 1.0]]), (2, [[0.0, 1.0], [-1.0, 0.0]])):  # R^T = c I + s J
+                block = torch.zeros(3, 3, **f64)
+                block[1:, 1:] = torch.tensor(rot, **f64)
+                cores[k, slot] = block @ lever
+            cores[k, 0, 0, 0] = 1.0  # omega passes on, whatever q_k
+        m, inertia = masses[k], masses[k] * lengths[k] ** 2 / 12
+        out[k] = torch.tensor([[0.0, m ** 0.5, 0.0], [m ** 0.5 * lengths[k] / 2, 0.0, m ** 0.5],
+                               [inertia ** 0.5, 0.0, 0.0]], **f64)  # v_c = v + omega e_z x (l / 2, 0)
+    with torch.no_grad():
+        model.inertia_cores.copy_(cores)
+        model.inertia_motion.copy_(motion)
+        model.inertia_out.copy_(out)
+    q = torch.rand(50, 4, dtype=torch.float64) * 6 - 3
+    F = model._inertia(q, False)[0]
+    torch.testing.assert_close(F.transpose(-1, -2) @ F, arm.mass_matrix(q), atol=1e-9, rtol=1e-9)
+    model.reset_basis()
+    torch.testing.assert_close(model.inertia_out, DeLaN._inertia_chain_start(4, 3)[2].double())
+    assert DeLaN(7, hidden_sizes=(8,), inertia_basis="auto").inertia_basis is None
+    chain = DeLaN(7, hidden_sizes=(8,), inertia_basis="auto", large_inertia_basis="chain")
+    assert chain.inertia_basis == "chain" and chain.inertia_rows == 42
+    assert DeLaN(2, hidden_sizes=(8,), inertia_basis="auto", large_inertia_basis="chain").inertia_basis == "multilinear"
 
 
 def test_chain_basis_holds_a_planar_chains_gravity_exactly_and_starts_at_zero():

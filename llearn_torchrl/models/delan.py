@@ -104,7 +104,16 @@ class DeLaN(LagrangianSystem):
             construction, whatever the masses and geometry. ``"auto"``: ``"multilinear"`` where the basis has at most
             ``basis_max_functions`` functions, ``None`` above (the iiwa's 2,187 would need 92k weights per row
             block).
-        inertia_rows: the rows of :math:`F` (``None``: ``3 n``).
+            ``"chain"``: :math:`F \dot q` is the stack of :math:`S_k V_k`, :math:`V_k = X_k(q_k) V_{k-1} + b_k \dot
+            q_k` (:meth:`_inertia_chain`), ``inertia_rank``-vectors with learned maps :math:`X_k` affine in
+            :math:`(\cos q_k, \sin q_k)`, motions :math:`b_k` and outputs :math:`S_k`: the body-frame velocity
+            recursion of a serial chain in its coordinates' order, base to tip, so its kinetic energy is exactly
+            such a :math:`\tfrac12 \lVert F \dot q \rVert^2` at rank 6 (3 on a planar chain), in :math:`n (4 r^2 +
+            r)` weights (1,050 at ``n = 7``) where the multilinear basis needs :math:`3^n \cdot 3 n^2`.
+            ``large_inertia_basis="chain"`` makes ``"auto"`` build it above ``basis_max_functions``.
+        inertia_rows: the rows of :math:`F` (``None``: ``3 n``; the chain's are ``n x inertia_rank``).
+        large_inertia_basis: what ``"auto"`` builds above ``basis_max_functions``: ``None`` or ``"chain"``.
+        inertia_rank: the chain inertia basis's ``r``.
         basis_scale: the factor on :math:`w^\top \phi`: a number, or ``"fan_in"`` for :math:`1/\sqrt{|\phi|}`, which
             keeps an optimiser step on all of :math:`w` (Adam moves each weight by about its learning rate) from
             moving the potential more as the basis grows (on the chain basis: the factor on its product,
@@ -148,6 +157,8 @@ class DeLaN(LagrangianSystem):
         chain_rank: int = 5,
         inertia_basis: str | None = None,
         inertia_rows: int | None = None,
+        large_inertia_basis: str | None = None,
+        inertia_rank: int = 6,
     ) -> None:
         super().__init__()
         if n_dof < 1:
@@ -222,17 +233,30 @@ class DeLaN(LagrangianSystem):
             self.chain_cores, self.chain_ends = nn.Parameter(cores), nn.Parameter(ends)
             n_basis = cores.numel() + ends.numel()
         self._basis_factor = n_basis ** -0.5 if basis_scale == "fan_in" else float(basis_scale)
-        if inertia_basis not in (None, "multilinear", "auto"):
-            raise ValueError(f"DeLaN: unknown inertia_basis {inertia_basis!r}, expected None, 'multilinear' or "
-                             "'auto'.")
+        if inertia_basis not in (None, "multilinear", "chain", "auto"):
+            raise ValueError(f"DeLaN: unknown inertia_basis {inertia_basis!r}, expected None, 'multilinear', 'chain' "
+                             "or 'auto'.")
+        if large_inertia_basis not in (None, "chain"):
+            raise ValueError(f"DeLaN: unknown large_inertia_basis {large_inertia_basis!r}, expected None or 'chain'.")
         if inertia_basis == "auto":
-            inertia_basis = "multilinear" if n_functions <= int(basis_max_functions) else None
-        self.inertia_basis = inertia_basis  # resolved: None or "multilinear"
+            inertia_basis = "multilinear" if n_functions <= int(basis_max_functions) else large_inertia_basis
+        self.inertia_basis = inertia_basis  # resolved: None, "multilinear" or "chain"
+        if int(inertia_rank) < 1:
+            raise ValueError(f"DeLaN: inertia_rank must be >= 1, got {inertia_rank}.")
+        if inertia_basis == "chain" and inertia_rows is not None:
+            raise ValueError(f"DeLaN: the chain inertia basis has n_dof x inertia_rank rows; got inertia_rows="
+                             f"{inertia_rows}, expected None (set inertia_rank instead).")
+        self.inertia_rank = int(inertia_rank)
         self.inertia_rows = 3 * n_dof if inertia_rows is None else int(inertia_rows)
         if self.inertia_rows < 1:
             raise ValueError(f"DeLaN: inertia_rows must be >= 1 or None, got {inertia_rows}.")
-        if inertia_basis is not None:
+        if inertia_basis == "multilinear":
             self.inertia_weights = nn.Parameter(self._inertia_start(n_functions, self.inertia_rows, n_dof))
+        elif inertia_basis == "chain":
+            cores, motion, out = self._inertia_chain_start(n_dof, self.inertia_rank)
+            self.inertia_cores, self.inertia_motion = nn.Parameter(cores), nn.Parameter(motion)
+            self.inertia_out = nn.Parameter(out)
+            self.inertia_rows = n_dof * self.inertia_rank
         # 1 / sqrt(sum_f phi_f^2) (each angle's factor (1, cos, sin) has squared norm 2): F's entries start at the
         # weights' scale, whatever n
         self._inertia_factor = 2.0 ** (-0.5 * int(sum(angular)))
@@ -286,8 +310,12 @@ class DeLaN(LagrangianSystem):
                 cores, ends = self._chain_start(self.n_dof, self.chain_rank)
                 self.chain_cores.copy_(cores)
                 self.chain_ends.copy_(ends)
-            if self.inertia_basis is not None:
+            if self.inertia_basis == "multilinear":
                 self.inertia_weights.copy_(self._inertia_start(*self.inertia_weights.shape))
+            elif self.inertia_basis == "chain":
+                for p, start in zip((self.inertia_cores, self.inertia_motion, self.inertia_out),
+                                    self._inertia_chain_start(self.n_dof, self.inertia_rank)):
+                    p.copy_(start)
 
     @staticmethod
     def _chain_start(n: int, r: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -310,6 +338,20 @@ class DeLaN(LagrangianSystem):
         :math:`F = 0`. :math:`F^\top F` then starts near ``rows * 1e-3`` in the energy unit, next to the factor's
         :math:`\hat R \hat R^\top` of order one."""
         return torch.randn(functions, rows, n, generator=torch.Generator().manual_seed(1)) * 0.03
+
+    @staticmethod
+    def _inertia_chain_start(n: int, r: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        r"""The chain inertia basis's first ``(cores [n, 3, r, r], motion [n, r], out [n, r, r])``: each core the
+        identity plus a small draw on its ``cos``/``sin`` slots (as the chain potential's), the motion vectors of
+        unit scale, the outputs a small draw (std 0.03, as the multilinear inertia basis's weights), so that
+        :math:`F^\top F` starts small next to :math:`\hat R \hat R^\top` and every weight has a gradient. A
+        generator of its own: the networks get the weights a model without the basis gets."""
+        generator = torch.Generator().manual_seed(2)
+        cores = torch.zeros(n, 3, r, r)
+        cores[:, 0] = torch.eye(r)
+        cores[:, 1:] = torch.randn(n, 2, r, r, generator=generator) / r
+        motion = torch.randn(n, r, generator=generator) / r ** 0.5
+        return cores, motion, torch.randn(n, r, r, generator=generator) * 0.03
 
     def _factors(self, q: torch.Tensor, with_gradient: bool):
         """Each coordinate's factor ``(1, cos q_k, sin q_k)`` (``(1, q_k)`` on a linear one) over ``q [N, n]``, and
@@ -346,11 +388,93 @@ class DeLaN(LagrangianSystem):
         return phi, torch.stack([product([*factors[:k], slopes[k], *factors[k + 1:]]) for k in range(self.n_dof)])
 
     def _inertia(self, q: torch.Tensor, with_gradient: bool):
-        r"""The inertia basis's :math:`F(q)` ``[N, m, n]`` over ``q`` flattened to ``[N, n]``, the weights as
-        ``[K, m n]`` (times the factor) and, optionally, :math:`\partial_{q_k} \phi` ``[n, N, K]``."""
-        phi, dphi = self._multilinear(q.reshape(-1, self.n_dof), with_gradient)
+        r"""The inertia basis's :math:`F(q)` ``[N, m, n]`` over ``q`` flattened to ``[N, n]`` and, optionally, its
+        derivatives :math:`\partial_{q_k} F` ``[n, N, m, n]`` (``None`` otherwise)."""
+        q = q.reshape(-1, self.n_dof)
+        if self.inertia_basis == "chain":
+            return self._inertia_chain(q, with_gradient)
+        phi, dphi = self._multilinear(q, with_gradient)
         W = self.inertia_weights.to(q.dtype).flatten(1) * self._inertia_factor
-        return (phi @ W).unflatten(-1, (self.inertia_rows, self.n_dof)), W, dphi
+        shape = (self.inertia_rows, self.n_dof)
+        return (phi @ W).unflatten(-1, shape), None if dphi is None else (dphi @ W).unflatten(-1, shape)
+
+    def _joint_maps(self, q: torch.Tensor):
+        r"""The chain inertia basis's per-joint maps :math:`X_k(q_k) = A_k + B_k \cos q_k + C_k \sin q_k`
+        (:math:`A_k + B_k q_k` on a linear coordinate) and their slopes :math:`X_k'`, both ``[n, N, r, r]``."""
+        flags = self.angular
+        zero, one, c, s = torch.zeros_like(q), torch.ones_like(q), torch.cos(q), torch.sin(q)
+        factors = torch.stack([one, torch.where(flags, c, q), torch.where(flags, s, zero)], -1)
+        slopes = torch.stack([zero, torch.where(flags, -s, one), torch.where(flags, c, zero)], -1)
+        cores = self.inertia_cores.to(q.dtype)
+        return (torch.einsum("bka,kaij->kbij", factors, cores), torch.einsum("bka,kaij->kbij", slopes, cores))
+
+    def _inertia_chain(self, q: torch.Tensor, with_gradient: bool):
+        r"""The chain inertia basis's :math:`F(q)` ``[N, n r, n]`` and, optionally, :math:`\partial_{q_k} F`
+        ``[n, N, n r, n]``: link ``k``'s block is :math:`S_k V_k` with :math:`V_k = X_k(q_k) V_{k-1} + b_k
+        e_k^\top` (``[N, r, n]``, column ``j`` the body velocity a unit rate of joint ``j`` gives link ``k``), the
+        body-frame velocity recursion of a serial chain, so :math:`\tfrac12 \lVert F \dot q \rVert^2 = \sum_k
+        \tfrac12 \lVert S_k V_k \dot q \rVert^2` is its kinetic energy with :math:`S_k^\top S_k` link ``k``'s
+        spatial inertia, exactly at ``r = 6`` (3 on a planar chain)."""
+        n = self.n_dof
+        X, dX = self._joint_maps(q)
+        b = self.inertia_motion.to(q.dtype)
+        S = self.inertia_out.to(q.dtype)
+        eye = torch.eye(n, dtype=q.dtype, device=q.device)
+        V = dV = None
+        blocks, dblocks = [], []
+        for k in range(n):
+            joint = b[k].unsqueeze(-1) * eye[k]  # [r, n]: joint k's motion in its own column
+            if V is None:
+                V = joint.expand(q.shape[0], -1, -1)
+                if with_gradient:
+                    dV = V.new_zeros(n, *V.shape)
+            else:
+                if with_gradient:  # d V_k / d q_j: X_k carries every earlier joint's, and q_k enters through X_k'
+                    dV = X[k] @ dV + eye[k].view(n, 1, 1, 1) * (dX[k] @ V)
+                V = X[k] @ V + joint
+            blocks.append(S[k] @ V)
+            if with_gradient:
+                dblocks.append(S[k] @ dV)
+        F = torch.cat(blocks, -2)
+        return F, torch.cat(dblocks, -2) if with_gradient else None
+
+    def _inertia_chain_force(self, q, qdot, qddot):
+        r"""The chain inertia basis's share of :math:`\hat u` (energy unit), as :meth:`_inertia_force` defines it,
+        from recursions over the links with no :math:`F` formed. Forward: the body velocities :math:`V_k` and their
+        rates :math:`\dot V_k = X_k \dot V_{k-1} + \dot q_k X_k' V_{k-1} + b_k \ddot q_k` (so :math:`a_k = S_k V_k`,
+        :math:`\dot a_k = S_k \dot V_k`). Backward, with :math:`G_k = S_k^\top S_k`: :math:`\mu_k = G_k V_k +
+        X_{k+1}^\top \mu_{k+1}` (the pull-back of :math:`a`) and :math:`\rho_k = G_k \dot V_k + X_{k+1}^\top
+        \rho_{k+1} + \dot q_{k+1} X_{k+1}'^\top \mu_{k+1}`. Joint ``k``'s force is then :math:`b_k^\top \rho_k -
+        \mu_k^\top X_k' V_{k-1}`, which is :math:`(F^\top \dot a + \dot F^\top a)_k - ((\partial_q a)^\top a)_k`.
+        Each sweep carries its two vectors side by side, one batched product per map and link."""
+        n = self.n_dof
+        qd, qdd = qdot.reshape(-1, n), qddot.reshape(-1, n)
+        X, dX = self._joint_maps(q.reshape(-1, n))
+        b = self.inertia_motion.to(q.dtype)
+        S = self.inertia_out.to(q.dtype)
+        G = S.transpose(-1, -2) @ S  # S_k^T a_k = G_k V_k: the outputs a_k are never formed
+        states, turns = [], []  # [V_k, V_dot_k] as [N, r, 2]; X_k' V_{k-1} [N, r, 1]
+        for k in range(n):
+            joint = torch.stack([qd[:, k:k + 1] * b[k], qdd[:, k:k + 1] * b[k]], -1)  # b_k (qdot_k, qddot_k)
+            if k:
+                turn = dX[k] @ states[-1][..., :1]
+                joint = joint + X[k] @ states[-1] + torch.cat([torch.zeros_like(turn), qd[:, k:k + 1, None] * turn], -1)
+                turns.append(turn)
+            states.append(joint)
+        pulls = [None] * n  # [mu_k, rho_k] as [N, r, 2]
+        for k in range(n - 1, -1, -1):
+            pull = G[k] @ states[k]
+            if k < n - 1:
+                after = pulls[k + 1]
+                bent = qd[:, k + 1:k + 2, None] * (dX[k + 1].transpose(-1, -2) @ after[..., :1])
+                pull = pull + X[k + 1].transpose(-1, -2) @ after + torch.cat([torch.zeros_like(bent), bent], -1)
+            pulls[k] = pull
+        pulls = torch.stack(pulls)  # [n, N, r, 2]
+        force = (pulls[..., 1] * b.unsqueeze(1)).sum(-1)  # b_k^T rho_k, [n, N]
+        if n > 1:
+            bend = (pulls[1:, ..., 0] * torch.stack(turns).squeeze(-1)).sum(-1)  # mu_k^T X_k' V_{k-1}
+            force = torch.cat([force[:1], force[1:] - bend])
+        return force.T.reshape(q.shape)
 
     def _mlp(self, n_in: int, n_out: int) -> nn.ModuleList:
         sizes = (n_in, *self.hidden_sizes, n_out)
@@ -372,26 +496,38 @@ class DeLaN(LagrangianSystem):
         batch = q.shape[:-1]
         q = q.reshape(-1, self.n_dof)
         factors, slopes = self._factors(q, with_gradient)
+        value, grad = self._sweep(factors, slopes, self.potential_weights.to(q.dtype) * self._basis_factor)
+        value = value.reshape(batch)
+        return (value, None) if grad is None else (value, grad.reshape(*batch, self.n_dof))
+
+    @staticmethod
+    def _sweep(factors: list, slopes: list, w: torch.Tensor):
+        r""":math:`w^\top \phi` ``[N]`` and, where ``slopes`` are given, its gradient ``[N, n]`` (else ``None``), for
+        weights ``w`` shared (``[K]``) or per sample (``[N, K]``); the sweeps of :meth:`_basis`, which explains them."""
         sizes = [f.shape[-1] for f in factors]
-        w = self.potential_weights.to(q.dtype) * self._basis_factor
-        lefts = [w.view(sizes[0], -1)]  # A_0 = W, its first axis apart; then A_k: [N, rest], rest = the axes after k
-        contracted = factors[0] @ lefts[0]
+        shared = w.dim() == 1
+        # A_0 = W, its first axis apart; then A_k: [N, rest], rest = the axes after k
+        lefts = [w.view(sizes[0], -1) if shared else w.view(w.shape[0], sizes[0], -1)]
+        contracted = factors[0] @ lefts[0] if shared else (factors[0].unsqueeze(-1) * lefts[0]).sum(1)
         lefts.append(contracted)
-        for k in range(1, self.n_dof):
+        for k in range(1, len(factors)):
             contracted = (factors[k].unsqueeze(-1) * contracted.view(-1, sizes[k], contracted.shape[-1] // sizes[k])).sum(1)
             lefts.append(contracted)
-        value = contracted.squeeze(-1).reshape(batch)
-        if not with_gradient:
+        value = contracted.squeeze(-1)
+        if not slopes:
             return value, None
-        rights = [q.new_ones(q.shape[0], 1)]  # R_n = 1, then R_{k} = f_{k+1} (x) R_{k+1}
-        for k in range(self.n_dof - 1, 0, -1):
+        rights = [factors[0].new_ones(factors[0].shape[0], 1)]  # R_n = 1, then R_{k} = f_{k+1} (x) R_{k+1}
+        for k in range(len(factors) - 1, 0, -1):
             rights.append((factors[k].unsqueeze(-1) * rights[-1].unsqueeze(-2)).flatten(-2))
         rights.reverse()  # rights[k] = R_{k+1}: the product of the factors after coordinate k
-        grads = [(slopes[0] * (rights[0] @ lefts[0].T)).sum(-1)]  # k = 0: W has no batch axis yet, one matmul
-        for k in range(1, self.n_dof):
+        grads = []
+        for k in range(len(factors)):
+            if k == 0 and shared:  # W has no batch axis yet: one matmul
+                grads.append((slopes[0] * (rights[0] @ lefts[0].T)).sum(-1))
+                continue
             A = lefts[k].view(-1, sizes[k], rights[k].shape[-1])  # W contracted with the factors before k
             grads.append((slopes[k] * (A * rights[k].unsqueeze(-2)).sum(-1)).sum(-1))
-        return value, torch.stack(grads, -1).reshape(*batch, self.n_dof)
+        return value, torch.stack(grads, -1)
 
     def _chain(self, q: torch.Tensor, with_gradient: bool):
         r"""The chain basis: :math:`u^\top M_1(q_1) \cdots M_n(q_n) v` with :math:`M_k = A_k + B_k \cos q_k + C_k
@@ -638,26 +774,35 @@ class DeLaN(LagrangianSystem):
     def _inertia_gram(self, q):
         r"""The inertia basis's :math:`F^\top F` ``[N, n, n]`` over ``q`` flattened to ``[N, n]``, and its derivatives
         ``[n, N, n, n]`` (index ``k``: :math:`\partial_{q_k}`), in the energy unit, for :meth:`terms`."""
-        n = self.n_dof
-        F, W, dphi = self._inertia(q, True)
-        FdF = F.transpose(-1, -2) @ (dphi @ W).unflatten(-1, (self.inertia_rows, n))  # F^T dF / dq_k
+        F, dF = self._inertia(q, True)
+        FdF = F.transpose(-1, -2) @ dF  # F^T dF / dq_k
         return F.transpose(-1, -2) @ F, FdF + FdF.transpose(-1, -2)
 
     def _inertia_force(self, q, qdot, qddot):
         r"""The inertia basis's share of :math:`\hat u` (in the energy unit): with :math:`a = F \dot q`,
         :math:`F^\top F \ddot q + \dot F^\top a + F^\top \dot F \dot q - (\partial_q a)^\top a`, which is
         :math:`\tfrac{d}{dt} \partial_{\dot q} T_F - \partial_q T_F` of :math:`T_F = \tfrac12 \lVert F \dot q
-        \rVert^2`; :math:`\dot F` and :math:`(\partial_q a)^\top a` are one contraction each of the weights with
-        :math:`\partial \phi`, no per-coordinate :math:`\partial_{q_k} F`."""
+        \rVert^2`. No per-coordinate :math:`\partial_{q_k} \phi` is formed: :math:`\dot F` is the weights on
+        :math:`\phi`'s rate along :math:`\dot q` (forward mode through the product of the factors), and
+        :math:`(\partial_q a)^\top a = \nabla_q (h^\top \phi)` with :math:`h_f = a^\top W_f \dot q` held fixed, one
+        :meth:`_sweep` with per-sample weights."""
+        if self.inertia_basis == "chain":
+            return self._inertia_chain_force(q, qdot, qddot)
         n, m = self.n_dof, self.inertia_rows
-        F, W, dphi = self._inertia(q, True)
         qd, qdd = qdot.reshape(-1, n, 1), qddot.reshape(-1, n, 1)
+        factors, slopes = self._factors(q.reshape(-1, n), True)
+        phi, phi_dot = factors[0], slopes[0] * qd[:, 0]
+        for k in range(1, n):  # the product rule, factor by factor: (phi (x) f)' = phi' (x) f + phi (x) f' qdot_k
+            f, f_dot = factors[k], slopes[k] * qd[:, k]
+            phi_dot = (phi_dot.unsqueeze(-1) * f.unsqueeze(-2) + phi.unsqueeze(-1) * f_dot.unsqueeze(-2)).flatten(-2)
+            phi = (phi.unsqueeze(-1) * f.unsqueeze(-2)).flatten(-2)
+        W = self.inertia_weights.to(q.dtype).flatten(1) * self._inertia_factor
+        F, F_dot = (torch.cat([phi, phi_dot]) @ W).unflatten(-1, (m, n)).chunk(2)
         a = F @ qd  # [N, m, 1]
-        F_dot = ((dphi.permute(1, 2, 0) @ qd).squeeze(-1) @ W).unflatten(-1, (m, n))  # phi's rate along qdot
         h = (a @ qd.transpose(-1, -2)).flatten(1) @ W.T  # [N, K]: sum_{m, n} W_fmn a_m qdot_n
-        pulled = (dphi * h).sum(-1).T  # [N, n]: (d a / d q)^T a
+        pulled = self._sweep(factors, slopes, h)[1]  # [N, n]: (d a / d q)^T a
         Ft = F.transpose(-1, -2)
-        force = (Ft @ (F @ qdd) + F_dot.transpose(-1, -2) @ a + Ft @ (F_dot @ qd)).squeeze(-1) - pulled
+        force = (Ft @ (F @ qdd + F_dot @ qd) + F_dot.transpose(-1, -2) @ a).squeeze(-1) - pulled
         return force.reshape(q.shape)
 
     def inverse_dynamics(self, q, qdot, qddot, method: str = "structured") -> torch.Tensor:

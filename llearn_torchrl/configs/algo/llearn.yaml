@@ -22,7 +22,11 @@ model:                   # DeLaN, eq. (9)
                          # the multilinear basis: any serial chain's mass matrix exactly; DeLaN's docstring) | auto
                          # (multilinear up to basis_max_functions functions, null above: the iiwa gets none). auto
                          # chosen on validation, unused seeds (docs/results.md, inertia-basis-selection: 0.960)
-  inertia_rows: null     # F's rows (null: 3 n)
+  inertia_rows: null     # F's rows (null: 3 n; the chain's are n x inertia_rank)
+  large_inertia_basis: null  # what auto builds above basis_max_functions: null (none: the iiwa) | chain (F q-dot =
+                             # the links' body velocities V_k = X_k(q_k) V_{k-1} + b_k q-dot_k, each times S_k: a
+                             # serial chain's kinetic energy exactly at inertia_rank 6; DeLaN's docstring)
+  inertia_rank: 6        # the chain inertia basis's body-velocity size r (6: spatial; 3 holds a planar chain)
 loss:                    # DeLaNLoss, eq. (12)
   method: structured     # structured (forward-mode torch.func Jacobians, Christoffel symbols) | hessian (eq. 11
                          # literally: torch.func Hessians of L); the tests prove both give the same value
