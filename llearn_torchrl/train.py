@@ -125,26 +125,37 @@ def _budget(cfg: DictConfig, systems: int, identification: int, validation: int)
     iterations = int(cfg.env.paper.iterations if cfg.protocol == "paper" else cfg.collector.iterations)
     if iterations < 1:
         raise ValueError(f"collector.iterations: expected >= 1, got {iterations}.")
+    final = 0
     if cfg.protocol == "paper":  # the paper's budget counts the collected frames; its E_k test is counted apart
         available = total
     else:
-        validations = iterations + (1 if _final_fit_updates(cfg) else 0)
-        available = total - identification - validations * validation
+        final = 1 if _final_fit_updates(cfg) else 0
+        available = total - identification - (iterations + final) * validation
     per_batch = (available // (iterations * systems)) * systems
     if per_batch < systems:
+        final_note = " (one of them the final fit's: algo.final_fit.chunks=0 turns it off)" if final else ""
         raise ValueError(
             f"collector.total_frames={total} leaves no frames to collect: {identification} identification steps and "
-            f"{iterations} validation rollouts of {validation} steps take it all; raise the budget or lower "
-            "collector.iterations (the sample budget is smaller than one collection batch)."
+            f"{iterations + final} validation rollouts of {validation} steps{final_note} take it all; raise the "
+            "budget or lower collector.iterations (the sample budget is smaller than one collection batch)."
         )
     return iterations, per_batch
 
 
 def _final_fit_updates(cfg: DictConfig) -> int:
-    """``algo.final_fit.updates`` where it applies (L-Learning under ``protocol=split``), else 0."""
+    """The final fit's updates where it applies (L-Learning under ``protocol=split``), else 0: ``algo.final_fit.updates``
+    where set, else ``algo.final_fit.chunks`` rounds' worth (``algo.updates_per_iteration`` each), so that it scales
+    with a run's own update count as ``max_update_chunks`` does."""
     if cfg.protocol == "paper" or cfg.algo.name != "llearn":
         return 0
-    return int((cfg.algo.get("final_fit") or {}).get("updates", 0) or 0)
+    final_fit = cfg.algo.get("final_fit") or {}
+    if final_fit.get("updates") is not None:
+        updates = int(final_fit["updates"])
+    else:
+        updates = int(final_fit.get("chunks", 0) or 0) * int(cfg.algo.updates_per_iteration)
+    if updates < 0:
+        raise ValueError(f"algo.final_fit: expected updates or chunks >= 0, got {updates} updates.")
+    return updates
 
 
 def run(cfg: DictConfig, out_dir: Path) -> dict:

@@ -342,7 +342,8 @@ def test_data_diagnosis_reads_a_runs_log_against_the_true_model(tmp_path, monkey
 
     run_in_process(tmp_path / "run", "+env=arm2dof", ONE_VALIDATION, "collector.total_frames=480", "collector.iterations=1",
                    "algo.updates_per_iteration=5", "env.test_trajectories=[quintic]", "algo.ablations=[oracle]",
-                   "save_dataset=true", "logger=none", "plot=false", "progress=false", "threads=1")
+                   "save_dataset=true", "logger=none", "plot=false", "progress=false", "threads=1",
+                   "algo.final_fit.chunks=0")  # the budget has room for one validation rollout
     _script(monkeypatch, "data_diagnosis", str(tmp_path / "run"), "--title", "the arm's log")
     module = importlib.import_module("data_diagnosis")
     row = module.diagnose(tmp_path / "run")

@@ -18,8 +18,8 @@ ROOT = Path(__file__).resolve().parents[1]
 ARGS = ["+env=arm2dof", ONE_VALIDATION, "env.test_trajectories=[quintic]", "collector.total_frames=1200",
         "collector.iterations=3", "algo.updates_per_iteration=20", "algo.ablations=[]", "logger=none", "progress=false",
         "plot=false", "env.num_envs=8",
-        # a fixed count of updates: what is resumed is under test, not the fit
-        "algo.fit_tolerance=null"]
+        # a fixed count of updates and no final fit: what is resumed is under test, not the fit
+        "algo.fit_tolerance=null", "algo.final_fit.chunks=0"]
 
 
 def _cmd(run_dir):

@@ -35,7 +35,8 @@ def test_a_users_own_task_trains_from_the_command_with_a_yaml_beside_its_class(t
     monkeypatch.setattr(sys, "argv", [
         "train", f"--config-path={CONFIGS}", "+env=my_robot", f"hydra.searchpath=[file://{tmp_path / 'conf'}]",
         f"hydra.run.dir={tmp_path / 'run'}", "algo.ablations=[oracle,modelfree]", "algo.updates_per_iteration=100",
-        "algo.fit_tolerance=null",  # a fixed count of updates: the command and the roles are under test, not the fit
+        # a fixed count of updates, no final fit: the command and the roles are under test, not the fit
+        "algo.fit_tolerance=null", "algo.final_fit.chunks=0",
         "logger=none", "plot=false", "progress=false", "hydra/job_logging=disabled", "hydra/hydra_logging=disabled"])
     train.main()
     result = json.loads((tmp_path / "run" / "eval.json").read_text())
@@ -74,7 +75,7 @@ def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
                             "algo.updates_per_iteration=20", "env.test_trajectories=[fast_sine]",
                             "algo.noise_shape=inertia", "algo.model.learn_energy_scale=true",
                             "algo.model.potential_basis=multilinear", "algo.ablations=[oracle]",
-                            "algo.fit_tolerance=null",  # the fit is not under test here
+                            "algo.fit_tolerance=null", "algo.final_fit.chunks=0",  # the fit is not under test here
                             "logger=none", "plot=false", "progress=false")
     assert result["env"] == "planar" and len(result["gains"]["Lambda"]) == 3
     assert result["samples"] == result["identification_steps"] + result["collected"] + result["validation_steps"] <= 1500
@@ -158,7 +159,7 @@ def test_the_iiwa_from_the_command(tmp_path):
                          "algo.identification_fraction=0.2", "env.test_trajectories=[fast_sine]", "algo.ablations=[]",
                          # a fixed 300 updates per round at the former lr 0.003: this test is about identification (at
                          # lr 0.01, 300 updates leave a model whose validation rollouts diverge on this plant)
-                         "algo.fit_tolerance=null", "algo.optim.lr=0.003",
+                         "algo.fit_tolerance=null", "algo.optim.lr=0.003", "algo.final_fit.chunks=0",
                          # force noise: what is capped where the excitation ended (an inertia-shaped one is sized
                          # from the model instead)
                          "algo.noise_shape=force", "logger=none", "plot=false", "progress=false")

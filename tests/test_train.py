@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from _cli import CONFIGS, ONE_VALIDATION, run_in_process
+from _cli import CONFIGS, ONE_VALIDATION, compose_config, run_in_process
 
 from llearn_torchrl import TrajectoryStack, evaluate_suite, load_controller
 from llearn_torchrl.envs import Arm2DOFEnv, TwoLinkArm
@@ -19,8 +19,9 @@ ROOT = Path(__file__).resolve().parents[1]
 # the paper's protocol at a tiny budget: one reference (the quintic) trained, selected and scored
 TINY = ["protocol=paper", "collector.total_frames=96", "env.paper.iterations=2", "env.paper.updates_per_iteration=3",
         "env.trajectory=quintic", "algo.ablations=[]", "progress=false"]
-# the split protocol at a tiny budget: 48 identification + 2 x 336 collected + 2 x 240 validation = 1200 plant steps;
-# scored on two test references of different lengths (480 and 720 steps)
+# the split protocol at a tiny budget: 48 identification + 2 x 216 collected + 3 x 240 validation = 1200 plant steps
+# (the third validation is the default final fit's: 24 chunks of 3 updates); scored on two test references of
+# different lengths (480 and 720 steps)
 SPLIT = [ONE_VALIDATION, "collector.total_frames=1200", "collector.iterations=2", "env.test_trajectories=[quintic,spline]",
          "algo.updates_per_iteration=3", "progress=false"]
 
@@ -47,15 +48,16 @@ def test_tiny_llearn_run_writes_outputs_and_checkpoint_reloads(tmp_path):
     result = json.loads((tmp_path / "eval.json").read_text())
     assert result["scales"]["basis_removed"] is True and 0.5 < max(result["scales"]["potential_share"]) < 100
     assert result["refit"] == "fallback" and result["fallback_refits"] == 3 and 0 <= result["fallback_kept"] <= 3
-    assert result["updates"] == 3 * 2 * 4 * 3 and result["extra_update_chunks"] == 3 * 3  # 4 chunks each, twice
+    assert result["updates"] == 3 * 2 * 4 * 3 + 24 * 3 and result["extra_update_chunks"] == 3 * 3  # 4 chunks each,
+    assert result["final_fit_updates"] == 24 * 3  # twice; then the final fit's 24 chunks
     assert {"env", "trajectory", "algo", "seed", "samples", "rmse", "itae", "train_time_s", "wall_s", "test",
             "ablations", "gains", "scales"} <= result.keys()
     assert result["algo"] == "llearn" and result["protocol"] == "split" and result["trajectory"] == "quintic"
     # every plant step is counted, validation rollouts included, and the budget is spent exactly
-    assert result["identification_steps"] == 48 and result["collected"] == 672 and result["validation_steps"] == 480
-    assert result["samples"] == 1200
+    assert result["identification_steps"] == 48 and result["collected"] == 432 and result["validation_steps"] == 720
+    assert result["samples"] == 1200 and len(result["validation_history"]) == result["iterations"] + 1 == 3
     # the validation rollouts are counted but held out of the fit (algo.store_validation)
-    assert result["transitions_stored"] + result["diverged_transitions"] == 1200 - 480
+    assert result["transitions_stored"] + result["diverged_transitions"] == 1200 - 720
     assert result["validation_fitted"] is False
     assert set(result["test"]) == {"quintic", "spline"} and result["rmse"] == result["test"]["quintic"]["rmse"]
     assert set(result["ablations"]) == {"oracle", "modelfree", "untrained", "mlp"}
@@ -117,7 +119,7 @@ def test_the_fit_options_keep_identification_and_final_fit_against_the_default_r
     ``final_fit.lr``; its validation rollout is one more iteration's worth of plant steps, inside the budget, and it
     replaces the selection only where its validation RMSE is lower."""
     common = ["+env=arm2dof", *SPLIT, "env.test_trajectories=[quintic]", "algo.ablations=[]", "logger=none",
-              "plot=false"]
+              "plot=false", "algo.final_fit.chunks=0"]  # none; the runs below set a count, which overrides it
     kept = _run(tmp_path / "kept", *common)
     dropped = _run(tmp_path / "dropped", *common, "algo.keep_identification=false")
     assert kept["identification_rows_dropped"] == 0 and dropped["samples"] == kept["samples"]
@@ -154,6 +156,22 @@ def test_the_fit_options_keep_identification_and_final_fit_against_the_default_r
     assert still[-1] == pytest.approx(min(still[:-1]), rel=1e-6) and fit[-1] != pytest.approx(still[-1], rel=1e-3)
     record = torch.load(tmp_path / "0.003" / "state.pt", weights_only=False)["trainer"]["history"][-1]
     assert record["final_fit"] and record["iteration"] == kept["iterations"]
+
+
+def test_the_final_fit_counts_chunks_of_a_round_unless_given_a_count():
+    """``algo.final_fit``: 24 chunks of ``updates_per_iteration`` by default, a count where ``updates`` is set, none
+    under the paper's protocol or for another algorithm, and a clear error for a negative one."""
+    from llearn_torchrl.train import _final_fit_updates
+
+    assert _final_fit_updates(compose_config("+env=arm2dof")) == 24 * 1000
+    assert _final_fit_updates(compose_config("+env=arm2dof", "algo.updates_per_iteration=7")) == 24 * 7
+    assert _final_fit_updates(compose_config("+env=arm2dof", "algo.final_fit.updates=30")) == 30
+    assert _final_fit_updates(compose_config("+env=arm2dof", "algo.final_fit.updates=0")) == 0
+    assert _final_fit_updates(compose_config("+env=arm2dof", "algo.final_fit.chunks=0")) == 0
+    assert _final_fit_updates(compose_config("+env=arm2dof", "protocol=paper")) == 0
+    assert _final_fit_updates(compose_config("+env=arm2dof", "algo=modelfree")) == 0
+    with pytest.raises(ValueError, match="algo.final_fit"):
+        _final_fit_updates(compose_config("+env=arm2dof", "algo.final_fit.chunks=-1"))
 
 
 def test_invalid_configuration_is_one_clear_message(tmp_path):
@@ -220,7 +238,8 @@ def test_tiny_crazyflie_run_writes_outputs(tmp_path):
            "algo.potential_unit=force", "logger=none", "progress=false")
     result = json.loads((tmp_path / "eval.json").read_text())
     assert result["env"] == "crazyflie" and result["samples"] == 1200 and set(result["ablations"]) == {"modelfree"}
-    assert len(result["validation_history"]) == result["iterations"] == 2
+    # two iterations' validations and the default final fit's
+    assert len(result["validation_history"]) == result["iterations"] + 1 == 3 and result["final_fit_updates"] == 72
     assert (tmp_path / "tracking.png").exists() and (tmp_path / "checkpoint.pt").exists()
     controller, _ = load_controller(tmp_path / "checkpoint.pt", env="crazyflie")
     # the energy unit comes from the identification phase, not from the URDF: within 3x of the drone's ~1.4e-5 kg m^2
@@ -348,7 +367,7 @@ def test_training_improves_tracking_and_its_log_round_trips_through_the_fit(tmp_
 
     _run(tmp_path, "+env=arm2dof", ONE_VALIDATION, "collector.total_frames=2000", "collector.iterations=2",
          "algo.updates_per_iteration=150", "env.test_trajectories=[quintic,fast_sine]", "algo.ablations=[untrained,modelfree]",
-         "algo.fit_tolerance=null",  # the fixed count its figures above were measured at
+         "algo.fit_tolerance=null", "algo.final_fit.chunks=0",  # the fixed count its figures above were measured at
          "save_dataset=true", "logger=none", "plot=false", "progress=false")
     result = json.loads((tmp_path / "eval.json").read_text())
     for name in ("quintic", "fast_sine"):

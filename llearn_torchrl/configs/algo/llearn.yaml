@@ -94,8 +94,11 @@ basis_min_share: 0.12    # model.potential_basis=auto keeps its basis only where
 keep_identification: true  # the identification's open-loop transitions stay in the replay buffer for every round's
                            # fit | false: they fit the identification round only (LLearningTrainer's docstring)
 final_fit:                # after the last collection, fit the selected model further on the whole buffer, on a
-  updates: 0              # schedule of its own (warm-up and cosine, optim's), validated and kept where better
-  lr: null                # (LLearningTrainer's docstring; 0 = none); lr null = optim.lr. Its validation counts
+  updates: null           # schedule of its own (warm-up and cosine, optim's), validated and kept where better
+  chunks: 24              # (LLearningTrainer's docstring). updates: a count (0 = none); null = chunks x
+  lr: 0.003               # updates_per_iteration. lr null = optim.lr. Its validation counts. 24 chunks (24,000
+                          # updates) at 0.003 chosen on validation, seeds 21-23, on the inertia-basis default
+                          # (docs/results.md, final-fit-ibasis-selection; rejected on the default before it)
 identification_fraction: 0.04  # share of the budget spent on open-loop excitation before iteration 1, which sets
                                # the energy and force scales (env.inertia_scale / force_scale null)
 ablations: [oracle, modelfree, untrained, mlp]  # scored on the test references with L-Learning's final gains
