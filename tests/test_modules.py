@@ -154,14 +154,23 @@ def test_noisy_policy_in_sequence():
     assert not torch.allclose(noisy, clean)
 
 
-def test_deployable_step_matches_the_module_and_survives_export(tmp_path):
-    """ControllerStep gives the TensorDict module's action and d_hat update; a saved torch.export graph does too."""
+@pytest.mark.parametrize("bases", [{}, {"potential_basis": "auto", "inertia_basis": "auto"},
+                                   {"potential_basis": "chain", "inertia_basis": "chain"}],
+                         ids=["networks", "cli-bases", "chain-bases"])
+def test_deployable_step_matches_the_module_and_survives_export(tmp_path, bases):
+    """ControllerStep gives the TensorDict module's action and d_hat update; a saved torch.export graph does too, with
+    the CLI's bases (multilinear potential and inertia) and with the chain ones."""
     from llearn_torchrl import ControllerStep
     from llearn_torchrl.trainers import make_model
 
     torch.manual_seed(0)
     env = Arm2DOFEnv("sine", batch_size=3)
-    ctrl = LyapunovController(make_model(2), Lambda=20.0, H=5.0, A=0.01, action_low=-30.0, action_high=30.0)
+    model = make_model(2, **bases)
+    with torch.no_grad():  # the bases away from their starts, so the graph must carry them
+        for name, p in model.named_parameters():
+            if name.startswith(("potential_weights", "chain_", "inertia_")):
+                p.add_(0.05 * torch.randn_like(p))
+    ctrl = LyapunovController(model, Lambda=20.0, H=5.0, A=0.01, action_low=-30.0, action_high=30.0)
     wrapped = ctrl.wrap_env(env)
     td = wrapped.reset()
     td["d_hat"] = torch.randn(3, 2)
