@@ -279,6 +279,12 @@ def test_chain_inertia_basis_holds_a_planar_chains_mass_matrix_exactly():
     chain = DeLaN(7, hidden_sizes=(8,), inertia_basis="auto", large_inertia_basis="chain")
     assert chain.inertia_basis == "chain" and chain.inertia_rows == 42
     assert DeLaN(2, hidden_sizes=(8,), inertia_basis="auto", large_inertia_basis="chain").inertia_basis == "multilinear"
+    # a threshold of its own: the multilinear inertia up to 27 functions (3 angles), the chain above
+    kinds = [DeLaN(n, hidden_sizes=(8,), inertia_basis="auto", large_inertia_basis="chain", inertia_max_functions=27,
+                   inertia_rank=3).inertia_basis for n in (3, 4)]
+    assert kinds == ["multilinear", "chain"]
+    with pytest.raises(ValueError, match="inertia_max_functions"):
+        DeLaN(3, inertia_max_functions=0)
 
 
 def test_chain_basis_holds_a_planar_chains_gravity_exactly_and_starts_at_zero():

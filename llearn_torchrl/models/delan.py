@@ -113,6 +113,8 @@ class DeLaN(LagrangianSystem):
             ``large_inertia_basis="chain"`` makes ``"auto"`` build it above ``basis_max_functions``.
         inertia_rows: the rows of :math:`F` (``None``: ``3 n``; the chain's are ``n x inertia_rank``).
         large_inertia_basis: what ``"auto"`` builds above ``basis_max_functions``: ``None`` or ``"chain"``.
+        inertia_max_functions: the largest multilinear inertia basis ``"auto"`` builds (``None``:
+            ``basis_max_functions``); ``large_inertia_basis`` above it.
         inertia_rank: the chain inertia basis's ``r``.
         basis_scale: the factor on :math:`w^\top \phi`: a number, or ``"fan_in"`` for :math:`1/\sqrt{|\phi|}`, which
             keeps an optimiser step on all of :math:`w` (Adam moves each weight by about its learning rate) from
@@ -159,6 +161,7 @@ class DeLaN(LagrangianSystem):
         inertia_rows: int | None = None,
         large_inertia_basis: str | None = None,
         inertia_rank: int = 6,
+        inertia_max_functions: int | None = None,
     ) -> None:
         super().__init__()
         if n_dof < 1:
@@ -238,8 +241,11 @@ class DeLaN(LagrangianSystem):
                              "or 'auto'.")
         if large_inertia_basis not in (None, "chain"):
             raise ValueError(f"DeLaN: unknown large_inertia_basis {large_inertia_basis!r}, expected None or 'chain'.")
+        if inertia_max_functions is not None and int(inertia_max_functions) < 1:
+            raise ValueError(f"DeLaN: inertia_max_functions must be >= 1 or None, got {inertia_max_functions}.")
         if inertia_basis == "auto":
-            inertia_basis = "multilinear" if n_functions <= int(basis_max_functions) else large_inertia_basis
+            most = basis_max_functions if inertia_max_functions is None else inertia_max_functions
+            inertia_basis = "multilinear" if n_functions <= int(most) else large_inertia_basis
         self.inertia_basis = inertia_basis  # resolved: None, "multilinear" or "chain"
         if int(inertia_rank) < 1:
             raise ValueError(f"DeLaN: inertia_rank must be >= 1, got {inertia_rank}.")

@@ -27,6 +27,8 @@ model:                   # DeLaN, eq. (9)
                              # the links' body velocities V_k = X_k(q_k) V_{k-1} + b_k q-dot_k, each times S_k: a
                              # serial chain's kinetic energy exactly at inertia_rank 6; DeLaN's docstring)
   inertia_rank: 6        # the chain inertia basis's body-velocity size r (6: spatial; 3 holds a planar chain)
+  inertia_max_functions: null  # the largest multilinear inertia basis auto builds (null: basis_max_functions);
+                               # large_inertia_basis above it
 loss:                    # DeLaNLoss, eq. (12)
   method: structured     # structured (forward-mode torch.func Jacobians, Christoffel symbols) | hessian (eq. 11
                          # literally: torch.func Hessians of L); the tests prove both give the same value
