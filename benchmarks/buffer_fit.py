@@ -1,6 +1,8 @@
 """Issue 8's diagnosis of which data limit a run's fit: slices of its replay buffer, and the true model's own data.
 
     python benchmarks/buffer_fit.py RUN_DIR [RUN_DIR ...] --updates 4000 [20000 ...] [--compile] [--write]
+    python benchmarks/buffer_fit.py RUN_DIR --updates 20000 --sets "whole buffer" \
+        --model multilinear=inertia_basis:multilinear --model chain=inertia_basis:chain,inertia_rank:3
 
 For each finished L-Learning run (``checkpoint.pt``, ``state.pt`` with the replay buffer), the run's DeLaN as its
 first round started it (:func:`refit_diagnosis.fresh_copy`: fresh weights, the identification's units and prior) is
@@ -13,6 +15,10 @@ under ``torch.compile``), once per ``--updates`` budget, on each of these data s
 * the true model's closed loop on the run's training family, as many rows: the gain rule's gains on the true model,
   inertia-shaped noise at ``algo.noise_fraction`` of the limits (:func:`chain_fit.closed_loop`). The true model is
   the data source of a diagnosis here, never a method's input.
+
+``--sets`` keeps some of these. ``--model LABEL=KEY:VALUE,...`` fits, beside the run's own DeLaN, a variant of it
+built from the checkpoint's model arguments with those replaced (an inertia basis, say): its networks start from the
+same fresh weights, its basis at its own start, so the rows differ only in the model's structure.
 
 Every fit is then scored by the loss's relative RMS force error on each data set (20 random batches); by its
 inverse dynamics along the splines below (``D qddot + C qdot + G`` at the references' own states, the feedforward a
@@ -36,7 +42,7 @@ from term_swap import _force_error, _score
 
 from llearn_torchrl.checkpoint import load_controller
 from llearn_torchrl.envs.registry import make_task
-from llearn_torchrl.models import ModelFree
+from llearn_torchrl.models import DeLaN, ModelFree
 
 TRUE_LOOP = "the true model's closed loop"
 MODEL_FREE = "model-free (D = C = G = 0)"
@@ -76,16 +82,43 @@ def reference_error(model, true, states: tuple[torch.Tensor, torch.Tensor, torch
     return float(error.pow(2).sum(-1).mean().sqrt() / u.pow(2).sum(-1).mean().sqrt())
 
 
+def variant(controller, model_kwargs: dict, overrides: dict):
+    """``controller`` (a fresh copy) on a DeLaN built from ``model_kwargs`` with ``overrides``: the networks' weights
+    (and every other parameter of the same name and shape) from the copy, the rest at the new model's own start."""
+    model = DeLaN(controller.model.n_dof, **{**model_kwargs, **overrides})
+    own, fresh = model.state_dict(), controller.model.state_dict()
+    model.load_state_dict({**own, **{k: v for k, v in fresh.items() if k in own and own[k].shape == v.shape}})
+    controller.model = model
+    return controller
+
+
+def parse_model(spec: str) -> tuple[str, dict]:
+    """``LABEL=KEY:VALUE,...`` -> (label, overrides); values read as YAML scalars (``null``, numbers, names)."""
+    import yaml
+
+    label, _, rest = spec.partition("=")
+    pairs = [p.partition(":") for p in rest.split(",") if p]
+    if not label or not pairs or any(not key or not sep for key, sep, _ in pairs):
+        raise ValueError(f"--model: expected LABEL=KEY:VALUE[,KEY:VALUE...], got {spec!r}.")
+    return label, {key: yaml.safe_load(value) for key, _, value in pairs}
+
+
 def diagnose(run: Path, updates: list[int], seeds: list[int], spline_duration: float = 15.0,
-             compile: bool = False) -> list[dict]:
+             compile: bool = False, models: dict[str, dict] | None = None, keep: list[str] | None = None) -> list[dict]:
     state = torch.load(run / "state.pt", weights_only=False, map_location="cpu")
     trainer, config = state["trainer"], state["config"]
     env_cfg = config["env"]
     task = make_task(env_cfg["name"], {k: v for k, v in env_cfg["task"].items() if k != "_target_"})
-    kept, _ = load_controller(run / "checkpoint.pt")
+    kept, meta = load_controller(run / "checkpoint.pt")
     sets = slices(trainer, config)
-    sets[TRUE_LOOP] = true_loop(task, len(sets["whole buffer"]), env_cfg["train_trajectory"],
-                                float(config["algo"]["noise_fraction"]))
+    if keep is None or TRUE_LOOP in keep:
+        sets[TRUE_LOOP] = true_loop(task, len(sets["whole buffer"]), env_cfg["train_trajectory"],
+                                    float(config["algo"]["noise_fraction"]))
+    if keep is not None:
+        unknown = sorted(set(keep) - set(sets))
+        if unknown:
+            raise ValueError(f"--sets: unknown {unknown}, expected some of {sorted(sets)}.")
+        sets = {name: data for name, data in sets.items() if name in keep}
     references = {f"spline_{s}": task.reference("spline", spline_seed=s, spline_duration=spline_duration)
                   for s in seeds}
     gains, true = kept.gains(), task.true_model()
@@ -114,10 +147,13 @@ def diagnose(run: Path, updates: list[int], seeds: list[int], spline_duration: f
             row("kept (the run's own fit)", kept.model, None, int(trainer["updates"]), 0.0, kept)]
     for budget in updates:
         for name, data in sets.items():
-            controller, started = fresh_copy(kept), time.perf_counter()
-            _fit(controller, data, trainer, config["algo"], budget, seed=0, compile=compile)
-            rows.append(row(f"fresh fit on {name}", controller.model, len(data), budget, time.perf_counter() - started,
-                            controller))
+            for label, overrides in {"": {}, **(models or {})}.items():
+                controller, started = fresh_copy(kept), time.perf_counter()
+                if overrides:
+                    controller = variant(controller, meta["model_kwargs"], overrides)
+                _fit(controller, data, trainer, config["algo"], budget, seed=0, compile=compile)
+                rows.append(row(f"fresh fit on {name}" + (f", {label}" if label else ""), controller.model, len(data),
+                                budget, time.perf_counter() - started, controller))
     return rows
 
 
@@ -139,7 +175,8 @@ def render(rows: list[dict], seeds: list[int]) -> str:
         f"run's final gains on fresh splines drawn like the suite's `spline` (seeds {seeds}; no test reference is "
         "read). The model-free and untrained rows are the same law and gains on no model and on the run's DeLaN as "
         "initialised; the black-box MLP ablation is not in a checkpoint, so it is not here (the run's own protocol "
-        "table has it on the test suite).", "",
+        "table has it on the test suite). A row `fresh fit on SET, LABEL` fits the command's `--model LABEL=...`: the "
+        "run's DeLaN built with those arguments replaced, from the same fresh network weights.", "",
         f"| run | model | rows | updates | {' | '.join(f'force error: {s}' for s in sets)} | along the splines | "
         f"{' | '.join(names)} | geo. mean |",
         "|---|---|---|---|" + "---|" * (len(sets) + len(names) + 2),
@@ -164,9 +201,14 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=15.0, help="each spline's length (s), the suite's 15")
     parser.add_argument("--write", action="store_true", help="write the table to docs/results.md")
     parser.add_argument("--section", default="buffer-fit", help="the section --write fills")
+    parser.add_argument("--sets", nargs="+", default=None, help="the data sets to fit on (default: all four)")
+    parser.add_argument("--model", action="append", default=[], metavar="LABEL=KEY:VALUE,...",
+                        help="a variant of the run's DeLaN, fitted beside it (repeatable)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    rows = [row for run in args.runs for row in diagnose(run, args.updates, args.seeds, args.duration, args.compile)]
+    models = dict(parse_model(spec) for spec in args.model)
+    rows = [row for run in args.runs for row in diagnose(run, args.updates, args.seeds, args.duration, args.compile,
+                                                         models, args.sets)]
     text = render(rows, args.seeds)
     print(text)
     if args.write:

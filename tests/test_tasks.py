@@ -142,6 +142,22 @@ def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
     assert sum(line.startswith(f"| `{tmp_path.name}`") for line in table) == 7 and "force error: whole buffer" in table[4]
     discriminates = model_free["ratios"]["spline_7"] >= 3.0
     assert table[-1].startswith("Discriminating splines") and ("['spline_7']; not" in table[-1]) == discriminates
+    # a model variant beside the run's own DeLaN, on one data set: the chain inertia basis, the same fresh networks
+    label, overrides = buffer_fit.parse_model("chain=inertia_basis:chain,inertia_rank:3,inertia_rows:null")
+    assert (label, overrides) == ("chain", {"inertia_basis": "chain", "inertia_rank": 3, "inertia_rows": None})
+    *_, own, chain = buffer_fit.diagnose(tmp_path, updates=[3], seeds=[7], spline_duration=6.0,
+                                         models={label: overrides}, keep=["whole buffer"])
+    assert (own["model"], chain["model"]) == ("fresh fit on whole buffer", "fresh fit on whole buffer, chain")
+    assert own["ratios"] == pytest.approx(fits[0]["ratios"]) and chain["ratios"] != own["ratios"]
+    assert list(chain["force_error"]) == ["whole buffer"] and chain["rows"] == whole
+    kept, meta = load_controller(tmp_path / "checkpoint.pt")
+    built = buffer_fit.variant(refit_diagnosis.fresh_copy(kept), meta["model_kwargs"], overrides).model
+    assert built.inertia_basis == "chain" and torch.equal(built.mass_net[0].weight,
+                                                          refit_diagnosis.fresh_copy(kept).model.mass_net[0].weight)
+    with pytest.raises(ValueError, match="--sets"):
+        buffer_fit.diagnose(tmp_path, updates=[3], seeds=[7], keep=["the whole buffer"])
+    with pytest.raises(ValueError, match="--model"):
+        buffer_fit.parse_model("chain=inertia_basis")
 
 
 @pytest.mark.slow
