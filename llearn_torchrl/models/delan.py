@@ -252,17 +252,19 @@ class DeLaN(LagrangianSystem):
         if inertia_basis == "chain" and inertia_rows is not None:
             raise ValueError(f"DeLaN: the chain inertia basis has n_dof x inertia_rank rows; got inertia_rows="
                              f"{inertia_rows}, expected None (set inertia_rank instead).")
-        self.inertia_rank = int(inertia_rank)
-        self.inertia_rows = 3 * n_dof if inertia_rows is None else int(inertia_rows)
-        if self.inertia_rows < 1:
+        if inertia_rows is not None and int(inertia_rows) < 1:
             raise ValueError(f"DeLaN: inertia_rows must be >= 1 or None, got {inertia_rows}.")
+        self.inertia_rank = int(inertia_rank)
+        if inertia_basis == "chain":
+            self.inertia_rows = n_dof * self.inertia_rank
+        else:
+            self.inertia_rows = 3 * n_dof if inertia_rows is None else int(inertia_rows)
         if inertia_basis == "multilinear":
             self.inertia_weights = nn.Parameter(self._inertia_start(n_functions, self.inertia_rows, n_dof))
         elif inertia_basis == "chain":
             cores, motion, out = self._inertia_chain_start(n_dof, self.inertia_rank)
             self.inertia_cores, self.inertia_motion = nn.Parameter(cores), nn.Parameter(motion)
             self.inertia_out = nn.Parameter(out)
-            self.inertia_rows = n_dof * self.inertia_rank
         # 1 / sqrt(sum_f phi_f^2) (each angle's factor (1, cos, sin) has squared norm 2): F's entries start at the
         # weights' scale, whatever n
         self._inertia_factor = 2.0 ** (-0.5 * int(sum(angular)))
@@ -404,15 +406,19 @@ class DeLaN(LagrangianSystem):
         shape = (self.inertia_rows, self.n_dof)
         return (phi @ W).unflatten(-1, shape), None if dphi is None else (dphi @ W).unflatten(-1, shape)
 
-    def _joint_maps(self, q: torch.Tensor):
-        r"""The chain inertia basis's per-joint maps :math:`X_k(q_k) = A_k + B_k \cos q_k + C_k \sin q_k`
-        (:math:`A_k + B_k q_k` on a linear coordinate) and their slopes :math:`X_k'`, both ``[n, N, r, r]``."""
-        flags = self.angular
+    def _core_maps(self, q: torch.Tensor, cores: torch.Tensor, with_gradient: bool = True):
+        r"""Per-coordinate maps :math:`M_k(q_k) = A_k + B_k \cos q_k + C_k \sin q_k` (:math:`A_k + B_k q_k` on a
+        linear coordinate) from ``cores [n, 3, r, r]`` over ``q [N, n]``, and optionally their slopes :math:`M_k'`,
+        both ``[n, N, r, r]`` (``None`` for the slopes otherwise): the chain potential's and the chain inertia's."""
+        flags = self.angular  # the buffer, [n]: broadcasts over the batch
         zero, one, c, s = torch.zeros_like(q), torch.ones_like(q), torch.cos(q), torch.sin(q)
+        cores = cores.to(q.dtype)
         factors = torch.stack([one, torch.where(flags, c, q), torch.where(flags, s, zero)], -1)
+        M = torch.einsum("bka,kaij->kbij", factors, cores)
+        if not with_gradient:
+            return M, None
         slopes = torch.stack([zero, torch.where(flags, -s, one), torch.where(flags, c, zero)], -1)
-        cores = self.inertia_cores.to(q.dtype)
-        return (torch.einsum("bka,kaij->kbij", factors, cores), torch.einsum("bka,kaij->kbij", slopes, cores))
+        return M, torch.einsum("bka,kaij->kbij", slopes, cores)
 
     def _inertia_chain(self, q: torch.Tensor, with_gradient: bool):
         r"""The chain inertia basis's :math:`F(q)` ``[N, n r, n]`` and, optionally, :math:`\partial_{q_k} F`
@@ -422,7 +428,7 @@ class DeLaN(LagrangianSystem):
         \tfrac12 \lVert S_k V_k \dot q \rVert^2` is its kinetic energy with :math:`S_k^\top S_k` link ``k``'s
         spatial inertia, exactly at ``r = 6`` (3 on a planar chain)."""
         n = self.n_dof
-        X, dX = self._joint_maps(q)
+        X, dX = self._core_maps(q, self.inertia_cores)
         b = self.inertia_motion.to(q.dtype)
         S = self.inertia_out.to(q.dtype)
         eye = torch.eye(n, dtype=q.dtype, device=q.device)
@@ -455,7 +461,7 @@ class DeLaN(LagrangianSystem):
         Each sweep carries its two vectors side by side, one batched product per map and link."""
         n = self.n_dof
         qd, qdd = qdot.reshape(-1, n), qddot.reshape(-1, n)
-        X, dX = self._joint_maps(q.reshape(-1, n))
+        X, dX = self._core_maps(q.reshape(-1, n), self.inertia_cores)
         b = self.inertia_motion.to(q.dtype)
         S = self.inertia_out.to(q.dtype)
         G = S.transpose(-1, -2) @ S  # S_k^T a_k = G_k V_k: the outputs a_k are never formed
@@ -547,13 +553,9 @@ class DeLaN(LagrangianSystem):
         """
         batch, n = q.shape[:-1], self.n_dof
         q = q.reshape(-1, n)
-        flags = self.angular  # the buffer, [n]: broadcasts over the batch
-        zero, one, c, s = torch.zeros_like(q), torch.ones_like(q), torch.cos(q), torch.sin(q)
-        factors = torch.stack([one, torch.where(flags, c, q), torch.where(flags, s, zero)], -1)
-        cores = self.chain_cores.to(q.dtype)
         u, v = self.chain_ends.to(q.dtype)
         v = v * self._basis_factor  # the factor on the product, through its right end
-        M = torch.einsum("bka,kaij->kbij", factors, cores)  # [n, N, r, r]
+        M, dM = self._core_maps(q, self.chain_cores, with_gradient)  # [n, N, r, r]
         lefts = [u.expand(q.shape[0], -1)]  # lefts[k] = u^T M_1 ... M_k
         for k in range(n):
             lefts.append((lefts[-1].unsqueeze(-2) @ M[k]).squeeze(-2))
@@ -564,8 +566,6 @@ class DeLaN(LagrangianSystem):
         for k in range(n - 1, 0, -1):
             rights.append((M[k] @ rights[-1].unsqueeze(-1)).squeeze(-1))
         rights.reverse()  # rights[k] = M_{k+1} ... M_n v (0-based k)
-        slopes = torch.stack([zero, torch.where(flags, -s, one), torch.where(flags, c, zero)], -1)
-        dM = torch.einsum("bka,kaij->kbij", slopes, cores)
         grad = torch.einsum("kbi,kbij,kbj->bk", torch.stack(lefts[:n]), dM, torch.stack(rights))
         return value, grad.reshape(*batch, n)
 
