@@ -46,15 +46,16 @@ def parse_env(spec: str) -> tuple[str, str, list[str]]:
     return label, env, [o for o in overrides.split(",") if o]
 
 
-def same_model(spec: str, override: str, values, fixed: list[str]) -> bool:
-    """Whether the two values of an ``algo.model.*`` override build the same DeLaN on the env of ``spec``: the
-    resolved basis, its scale, and every parameter's and buffer's shape (no run, no plant step)."""
+def same_model(spec: str, override: str, values, fixed: list[str], candidate_extra: list[str] = ()) -> bool:
+    """Whether the two values of an ``algo.model.*`` override (the candidate's with ``candidate_extra``) build the
+    same DeLaN on the env of ``spec``: the resolved bases, the potential's scale, and every parameter's and
+    buffer's shape (no run, no plant step)."""
     _, env, env_overrides = parse_env(spec)
     built = []
-    for value in values:
-        cfg = compose_config([f"+env={env}", *env_overrides, *fixed, f"{override}={value}"])
+    for value, extra in zip(values, ([], list(candidate_extra))):
+        cfg = compose_config([f"+env={env}", *env_overrides, *fixed, f"{override}={value}", *extra])
         model = config_model(cfg, instantiate(cfg.env.task))
-        built.append((model.potential_basis, model.basis_scale,
+        built.append((model.potential_basis, model.basis_scale, model.inertia_basis,
                       {k: tuple(v.shape) for k, v in model.state_dict().items()}))
     return built[0] == built[1]
 
@@ -101,7 +102,7 @@ def main() -> None:
             raise SystemExit(f"--same-model compares the DeLaN the two values build: it needs an algo.model.* "
                              f"override, got {args.override}.")
         for spec in args.envs:
-            if same_model(spec, args.override, args.values, args.fixed):
+            if same_model(spec, args.override, args.values, args.fixed, args.candidate_extra):
                 new = {(parse_env(spec)[0], seed) for seed in args.seeds} - unchanged
                 unchanged |= new
                 reason.update({pair: "the same model" for pair in new})

@@ -22,6 +22,7 @@ from llearn_torchrl.envs import (
 )
 from llearn_torchrl.envs.arm2dof import ARM_PROTOCOL, ARM_TRAJECTORIES
 from llearn_torchrl.envs.planar import PlanarArm
+from llearn_torchrl.envs.trajectories import random_spline
 from llearn_torchrl.evaluation import evaluate_suite, evaluate_tracking
 from llearn_torchrl.modules import LyapunovController
 
@@ -88,6 +89,9 @@ def test_trajectory_rejects_bad_input():
         SineTrajectory(amplitude=[0.1, 0.2, 0.3], frequency=[1.0, 2.0], duration=1.0, n_dof=2)
     with pytest.raises(ValueError, match="shape \\[\\*B, 1\\]"):
         SineTrajectory(0.1, 1.0, duration=1.0)(torch.zeros(3))
+    # a spline that holds its last point for as long as it lasts has no time for its waypoints
+    with pytest.raises(ValueError, match="expected 0 <= hold < duration, got hold=2.0 and duration=2.0"):
+        random_spline([-1.0], [1.0], waypoints=4, duration=2.0, hold=2.0, generator=torch.Generator().manual_seed(0))
 
 
 def test_oracle_matches_reference_figures():

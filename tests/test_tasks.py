@@ -104,7 +104,7 @@ def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
     # benchmarks/term_swap.py on the same run: the rows, and hybrids that really take the true model's terms
     import term_swap
 
-    rows = term_swap.diagnose(tmp_path, seeds=[7], refits=[(0.001, 5)], swaps=("", "G", "DCG"), spline_duration=6.0)
+    rows = term_swap.diagnose(tmp_path, seeds=[7], refits=[(0.001, 5)], swaps=("", "G", "DCG"), spline_duration=3.0)
     assert [r["model"] for r in rows] == ["learned (the kept model)", "true G", "true D, C, G",
                                           "learned, refitted warm: 5 updates at lr 0.001"]
     learned, true_g, everything, refit = rows
@@ -115,7 +115,7 @@ def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
     # benchmarks/buffer_fit.py: fresh fits on the buffer's slices and on the true model's closed loop
     import buffer_fit
 
-    model_free, untrained, kept_row, *fits = buffer_fit.diagnose(tmp_path, updates=[3], seeds=[7], spline_duration=6.0)
+    model_free, untrained, kept_row, *fits = buffer_fit.diagnose(tmp_path, updates=[3], seeds=[7], spline_duration=3.0)
     # the ablation rows: no model predicts no torque (error 1 along the splines) and has no loss to score
     assert model_free["model"] == buffer_fit.MODEL_FREE and model_free["reference_error"] == pytest.approx(1.0)
     assert all(v is None for v in model_free["force_error"].values())
@@ -145,7 +145,7 @@ def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
     # a model variant beside the run's own DeLaN, on one data set: the chain inertia basis, the same fresh networks
     label, overrides = buffer_fit.parse_model("chain=inertia_basis:chain,inertia_rank:3,inertia_rows:null")
     assert (label, overrides) == ("chain", {"inertia_basis": "chain", "inertia_rank": 3, "inertia_rows": None})
-    *_, own, chain = buffer_fit.diagnose(tmp_path, updates=[3], seeds=[7], spline_duration=6.0,
+    *_, own, chain = buffer_fit.diagnose(tmp_path, updates=[3], seeds=[7], spline_duration=3.0,
                                          models={label: overrides}, keep=["whole buffer"])
     assert (own["model"], chain["model"]) == ("fresh fit on whole buffer", "fresh fit on whole buffer, chain")
     assert own["ratios"] == pytest.approx(fits[0]["ratios"]) and chain["ratios"] != own["ratios"]

@@ -342,6 +342,9 @@ def random_spline(low, high, *, waypoints: int, duration: float, generator: torc
         raise ValueError(f"random_spline: expected low < high of one shape, got {low.tolist()} and {high.tolist()}.")
     if waypoints < 2:
         raise ValueError(f"random_spline: expected at least 2 waypoints, got {waypoints}.")
+    if not 0 <= hold < duration:
+        raise ValueError(f"random_spline: the waypoints span duration - hold, so expected 0 <= hold < duration, got "
+                         f"hold={hold} and duration={duration}.")
     points = low + (high - low) * torch.rand((waypoints, low.numel()), generator=generator, dtype=F64)
     points[0] = 0.5 * (low + high) if start is None else torch.as_tensor(start, dtype=F64)
     times = torch.linspace(0.0, duration - hold, waypoints, dtype=F64)
