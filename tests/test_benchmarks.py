@@ -587,17 +587,17 @@ def test_select_setting_skips_the_envs_where_both_values_build_the_same_model(tm
 
 
 def test_select_setting_same_model_counts_the_candidates_extra_overrides(tmp_path, monkeypatch, capsys):
-    """``--same-model`` builds the candidate with ``--candidate-extra``: a lower multilinear limit alone leaves the
-    iiwa without an inertia basis either way, but with ``large_inertia_basis=chain`` its model changes; the 3-link
-    arm's 27 functions stay multilinear under both."""
+    """``--same-model`` builds the candidate with ``--candidate-extra`` (after ``--fixed``): a lower multilinear
+    limit alone leaves the iiwa without an inertia basis either way, but with ``large_inertia_basis=chain`` its
+    model changes; the 3-link arm's 27 functions stay multilinear under both."""
     for label, rmse in (("base", 0.4), ("chain", 0.3)):
         run = tmp_path / f"iiwa-{label}-s6"
         run.mkdir()
         (run / "eval.json").write_text(json.dumps({"validation": {"rmse": rmse}}))
     _forbid_select_setting_runs(monkeypatch)
     _script(monkeypatch, "select_setting", "--override", "algo.model.inertia_max_functions", "--values", "null", "27",
-            "--labels", "base", "chain", "--candidate-extra", "algo.model.large_inertia_basis=chain",
-            "--envs", "planar3=planar:env.n_links=3", "iiwa", "--from", str(tmp_path), "--seeds", "6", "--same-model")
+            "--labels", "base", "chain", "--fixed", "algo.model.large_inertia_basis=null",
+            "--candidate-extra", "algo.model.large_inertia_basis=chain", "--envs", "planar3=planar:env.n_links=3", "iiwa", "--from", str(tmp_path), "--seeds", "6", "--same-model")
     out = capsys.readouterr().out
     assert "| planar3 | 6 | = candidate (not run) | = baseline (not run: the same model) | 1.000 |" in out
     assert "| iiwa | 6 | 0.4 | 0.3 | 0.750 |" in out

@@ -176,6 +176,9 @@ def test_the_iiwa_from_the_command(tmp_path):
                          # a fixed 300 updates per round at the former lr 0.003: this test is about identification (at
                          # lr 0.01, 300 updates leave a model whose validation rollouts diverge on this plant)
                          "algo.fit_tolerance=null", "algo.optim.lr=0.003", "algo.final_fit.chunks=0",
+                         # no chain inertia basis: at n = 7 its eager updates doubled this test's time, and they are
+                         # not what is under test
+                         "algo.model.large_inertia_basis=null",
                          # force noise: what is capped where the excitation ended (an inertia-shaped one is sized
                          # from the model instead)
                          "algo.noise_shape=force", "logger=none", "plot=false", "progress=false")

@@ -20,15 +20,17 @@ model:                   # DeLaN, eq. (9)
   chain_rank: 5          # the chain basis's core size r (5 holds any serial chain's gravity potential exactly)
   inertia_basis: auto    # null (D-hat = R R^T + eps I, eq. 13) | multilinear (plus F^T F, F(q) = sum_f phi_f(q) W_f on
                          # the multilinear basis: any serial chain's mass matrix exactly; DeLaN's docstring) | auto
-                         # (multilinear up to basis_max_functions functions, null above: the iiwa gets none). auto
+                         # (multilinear up to inertia_max_functions functions, large_inertia_basis above). auto
                          # chosen on validation, unused seeds (docs/results.md, inertia-basis-selection: 0.960)
   inertia_rows: null     # F's rows (null: 3 n; the chain's are n x inertia_rank)
-  large_inertia_basis: null  # what auto builds above basis_max_functions: null (none: the iiwa) | chain (F q-dot =
-                             # the links' body velocities V_k = X_k(q_k) V_{k-1} + b_k q-dot_k, each times S_k: a
-                             # serial chain's kinetic energy exactly at inertia_rank 6; DeLaN's docstring)
+  large_inertia_basis: chain  # what auto builds above inertia_max_functions: null (none) | chain (F q-dot = the
+                              # links' body velocities V_k = X_k(q_k) V_{k-1} + b_k q-dot_k, each times S_k: a
+                              # serial chain's kinetic energy exactly at inertia_rank 6; DeLaN's docstring)
   inertia_rank: 6        # the chain inertia basis's body-velocity size r (6: spatial; 3 holds a planar chain)
-  inertia_max_functions: null  # the largest multilinear inertia basis auto builds (null: basis_max_functions);
-                               # large_inertia_basis above it
+  inertia_max_functions: 27  # the largest multilinear inertia basis auto builds (null: basis_max_functions), so
+                             # the 2-DOF arm, the Crazyflie and the 3-link arm get the multilinear basis and the
+                             # 5-link arm and the iiwa the chain. 27 with chain chosen on validation, unused seeds
+                             # (docs/results.md, inertia-chain-selection: 0.867)
 loss:                    # DeLaNLoss, eq. (12)
   method: structured     # structured (forward-mode torch.func Jacobians, Christoffel symbols) | hessian (eq. 11
                          # literally: torch.func Hessians of L); the tests prove both give the same value
