@@ -597,7 +597,8 @@ def test_select_setting_same_model_counts_the_candidates_extra_overrides(tmp_pat
     _forbid_select_setting_runs(monkeypatch)
     _script(monkeypatch, "select_setting", "--override", "algo.model.inertia_max_functions", "--values", "null", "27",
             "--labels", "base", "chain", "--fixed", "algo.model.large_inertia_basis=null",
-            "--candidate-extra", "algo.model.large_inertia_basis=chain", "--envs", "planar3=planar:env.n_links=3", "iiwa", "--from", str(tmp_path), "--seeds", "6", "--same-model")
+            "--candidate-extra", "algo.model.large_inertia_basis=chain", "--envs", "planar3=planar:env.n_links=3",
+            "iiwa", "--from", str(tmp_path), "--seeds", "6", "--same-model")
     out = capsys.readouterr().out
     assert "| planar3 | 6 | = candidate (not run) | = baseline (not run: the same model) | 1.000 |" in out
     assert "| iiwa | 6 | 0.4 | 0.3 | 0.750 |" in out
