@@ -34,6 +34,15 @@ def _forbid_select_setting_runs(monkeypatch):
     monkeypatch.setattr(importlib.import_module("select_setting"), "run_training", no_run)
 
 
+def _validation_runs(folder, env: str, seed: int, rmses: dict) -> None:
+    """Finished selection runs as select_setting.py reads them: ``{env}-{label}-s{seed}/eval.json`` with each
+    label's validation RMSE."""
+    for label, rmse in rmses.items():
+        run = folder / f"{env}-{label}-s{seed}"
+        run.mkdir()
+        (run / "eval.json").write_text(json.dumps({"validation": {"rmse": rmse}}))
+
+
 def test_quick_table_renders_into_a_runs_folder_not_yet_made(tmp_path, monkeypatch, capsys):
     runs = tmp_path / "not" / "made"
     _script(monkeypatch, "tables", "--env", "crazyflie", "--quick", "--render-only", "--runs", str(runs))
@@ -376,10 +385,7 @@ def test_select_setting_applies_its_rule_to_validation_figures_only(tmp_path, mo
 def test_select_setting_guard_keeps_the_baseline_when_one_env_gets_worse(tmp_path, monkeypatch, capsys):
     """Other envs by label (``--envs``); an overall gain that one env pays for fails ``--max-env-ratio``."""
     for env, ratio in (("planar3", 1.1), ("iiwa", 0.2)):
-        for label, rmse in (("default", 1.0), ("tol", ratio)):
-            run = tmp_path / f"{env}-{label}-s7"
-            run.mkdir()
-            (run / "eval.json").write_text(json.dumps({"validation": {"rmse": rmse}}))
+        _validation_runs(tmp_path, env, 7, {"default": 1.0, "tol": ratio})
     args = ["--override", "algo.fit_tolerance", "--values", "null", "0.05", "--labels", "default", "tol", "--envs",
             "planar3=planar:env.n_links=3", "iiwa", "--from", str(tmp_path), "--seeds", "7"]
     _script(monkeypatch, "select_setting", *args)
@@ -547,10 +553,7 @@ def test_select_setting_skips_the_pairs_a_probe_marked_as_the_baseline_and_runs_
         tmp_path, monkeypatch, capsys):
     """``--same-pairs FILE``: a (env, seed) the file marks ``same`` is neither run nor read (ratio 1); the pair it
     does not mark is compared from its two runs."""
-    for label, rmse in (("default", 0.5), ("auto", 0.1)):
-        run = tmp_path / f"planar5-{label}-s6"
-        run.mkdir()
-        (run / "eval.json").write_text(json.dumps({"validation": {"rmse": rmse}}))
+    _validation_runs(tmp_path, "planar5", 6, {"default": 0.5, "auto": 0.1})
     pairs = tmp_path / "pairs.jsonl"
     pairs.write_text(json.dumps({"env": "planar5", "seed": 6, "same": False}) + "\n"
                      + json.dumps({"env": "planar5", "seed": 7, "same": True}) + "\n"
@@ -570,10 +573,7 @@ def test_select_setting_skips_the_pairs_a_probe_marked_as_the_baseline_and_runs_
 def test_select_setting_skips_the_envs_where_both_values_build_the_same_model(tmp_path, monkeypatch, capsys):
     """``--same-model``: a larger-basis scale changes the iiwa's model (2,187 functions, above the limit) and not the
     3-link arm's (27, below it): only the iiwa's runs are read."""
-    for label, rmse in (("base", 0.4), ("fan", 0.2)):
-        run = tmp_path / f"iiwa-{label}-s6"
-        run.mkdir()
-        (run / "eval.json").write_text(json.dumps({"validation": {"rmse": rmse}}))
+    _validation_runs(tmp_path, "iiwa", 6, {"base": 0.4, "fan": 0.2})
     _forbid_select_setting_runs(monkeypatch)
     _script(monkeypatch, "select_setting", "--override", "algo.model.large_basis_scale", "--values", "null", "fan_in",
             "--labels", "base", "fan", "--envs", "planar3=planar:env.n_links=3", "iiwa", "--from", str(tmp_path),
@@ -590,10 +590,7 @@ def test_select_setting_same_model_counts_the_candidates_extra_overrides(tmp_pat
     """``--same-model`` builds the candidate with ``--candidate-extra`` (after ``--fixed``): a lower multilinear
     limit alone leaves the iiwa without an inertia basis either way, but with ``large_inertia_basis=chain`` its
     model changes; the 3-link arm's 27 functions stay multilinear under both."""
-    for label, rmse in (("base", 0.4), ("chain", 0.3)):
-        run = tmp_path / f"iiwa-{label}-s6"
-        run.mkdir()
-        (run / "eval.json").write_text(json.dumps({"validation": {"rmse": rmse}}))
+    _validation_runs(tmp_path, "iiwa", 6, {"base": 0.4, "chain": 0.3})
     _forbid_select_setting_runs(monkeypatch)
     _script(monkeypatch, "select_setting", "--override", "algo.model.inertia_max_functions", "--values", "null", "27",
             "--labels", "base", "chain", "--fixed", "algo.model.large_inertia_basis=null",
