@@ -7,6 +7,7 @@ import math
 import os
 import platform
 import re
+import shlex
 import statistics
 import sys
 from pathlib import Path
@@ -72,7 +73,14 @@ def stamp() -> str:
 
 
 def command() -> str:
-    return "python " + " ".join([os.path.relpath(sys.argv[0], ROOT), *sys.argv[1:]])
+    """The command line as run, quoted so that it can be pasted back (``--sets "whole buffer"``)."""
+    return "python " + shlex.join([os.path.relpath(sys.argv[0], ROOT), *sys.argv[1:]])
+
+
+def run_label(run: str | Path) -> str:
+    """A finished run's directory as a table names it: its last two parts (``planar5/seed0``), so that runs of two
+    plants' protocol folders stay apart."""
+    return "/".join(Path(run).parts[-2:])
 
 
 def mean_std(values: list[float]) -> str:

@@ -22,10 +22,10 @@ same fresh weights, its basis at its own start, so the rows differ only in the m
 
 Every fit is then scored by the loss's relative RMS force error on each data set (20 random batches); by its
 inverse dynamics along the splines below (``D qddot + C qdot + G`` at the references' own states, the feedforward a
-perfect tracker applies), RMS error over the true model's RMS torque there; and by tracking: its model under the
-run's final gains on fresh splines drawn like the suite's ``spline`` (seeds ``--seeds``; no test reference is read),
-RMSE over the true model's under the same gains. ``--write`` puts the table into section ``buffer-fit`` of
-docs/results.md.
+perfect tracker applies), RMS error over the true model's RMS torque there; by ``G-hat``'s RMS error at those
+positions, per joint; and by tracking: its model under the run's final gains on fresh splines drawn like the suite's
+``spline`` (seeds ``--seeds``; no test reference is read), RMSE over the true model's under the same gains.
+``--write`` puts the table into section ``buffer-fit`` of docs/results.md (``--section`` names another).
 """
 from __future__ import annotations
 
@@ -34,11 +34,11 @@ import time
 from pathlib import Path
 
 import torch
-from _report import command, geomean, machine, stamp, write_section
+from _report import command, geomean, machine, run_label, stamp, write_section
 from chain_fit import closed_loop
 from refit_diagnosis import _buffer, _fit, fresh_copy
 from tensordict import TensorDict
-from term_swap import _force_error, _score
+from term_swap import _force_error, _gravity_error, _score
 
 from llearn_torchrl.checkpoint import load_controller
 from llearn_torchrl.envs.registry import make_task
@@ -135,6 +135,7 @@ def diagnose(run: Path, updates: list[int], seeds: list[int], spline_duration: f
         out = {"run": str(run), "env": env_cfg["name"], "model": label, "rows": rows, "updates": budget, "ratios": ratios,
                "geomean": geomean(ratios.values()), "wall_s": wall,
                "reference_error": reference_error(model, true, states),
+               "gravity_error": _gravity_error(model, true, states[0]),
                "force_error": {name: None if controller is None else _force_error(controller, data, trainer)
                                for name, data in sets.items()}}
         print(f"{run.name}: {label}: ratio {out['geomean']:.3g}, along the splines {out['reference_error']:.4f}, "
@@ -171,20 +172,21 @@ def render(rows: list[dict], seeds: list[int]) -> str:
         "model's closed loop on the run's training family with inertia-shaped noise at the run's noise fraction, as "
         "many rows (a diagnosis's data source only). Force error: the loss's relative RMS force error on 20 random "
         "batches of each data set. Along the splines: the model's `D qddot + C qdot + G` at the splines' reference "
-        "states minus the true model's, RMS over the true torque's RMS. Ratio: RMSE over the true model's under the "
+        "states minus the true model's, RMS over the true torque's RMS; G-hat error: the RMS of G-hat - G at those "
+        "positions, per joint (N m). Ratio: RMSE over the true model's under the "
         f"run's final gains on fresh splines drawn like the suite's `spline` (seeds {seeds}; no test reference is "
         "read). The model-free and untrained rows are the same law and gains on no model and on the run's DeLaN as "
         "initialised; the black-box MLP ablation is not in a checkpoint, so it is not here (the run's own protocol "
         "table has it on the test suite). A row `fresh fit on SET, LABEL` fits the command's `--model LABEL=...`: the "
         "run's DeLaN built with those arguments replaced, from the same fresh network weights.", "",
         f"| run | model | rows | updates | {' | '.join(f'force error: {s}' for s in sets)} | along the splines | "
-        f"{' | '.join(names)} | geo. mean |",
-        "|---|---|---|---|" + "---|" * (len(sets) + len(names) + 2),
+        f"G-hat error | {' | '.join(names)} | geo. mean |",
+        "|---|---|---|---|" + "---|" * (len(sets) + len(names) + 3),
     ]
     for r in rows:
-        lines.append(f"| `{Path(r['run']).name}` ({r['env']}) | {r['model']} | {r['rows'] or '-'} | {r['updates']} | "
+        lines.append(f"| `{run_label(r['run'])}` ({r['env']}) | {r['model']} | {r['rows'] or '-'} | {r['updates']} | "
                      f"{' | '.join('-' if r['force_error'][s] is None else format(r['force_error'][s], '.3g') for s in sets)}"
-                     f" | {r['reference_error']:.3g} | "
+                     f" | {r['reference_error']:.3g} | {', '.join(f'{e:.3g}' for e in r['gravity_error'])} | "
                      f"{' | '.join(format(r['ratios'][n], '.3g') for n in names)} | {r['geomean']:.3g} |")
     lines += ["", f"Discriminating splines (the true model >= 3x better than no model under every run's gains): "
               f"{discriminating}; not discriminating: {[n for n in names if n not in discriminating] or 'none'}."]

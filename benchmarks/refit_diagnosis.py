@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import torch
-from _report import command, machine, stamp, write_section
+from _report import command, machine, run_label, stamp, write_section
 from tensordict import TensorDict
 
 from llearn_torchrl.checkpoint import load_controller
@@ -116,7 +116,7 @@ def main() -> None:
         "last 10 updates, as the trainer logs it.", "",
         "| run | model | updates | force error (training batches) | validation RMSE |", "|---|---|---|---|---|",
     ]
-    lines += [f"| `{Path(r['run']).name}` | {r['model']} | {r['updates']} | "
+    lines += [f"| `{run_label(r['run'])}` | {r['model']} | {r['updates']} | "
               f"{'-' if r['force_relative_error'] is None else format(r['force_relative_error'], '.3g')} | "
               f"{r['validation_rmse']:.4g} |" for r in rows]
     text = "\n".join(lines)

@@ -48,14 +48,14 @@ def parse_env(spec: str) -> tuple[str, str, list[str]]:
 
 def same_model(spec: str, override: str, values, fixed: list[str], candidate_extra: list[str] = ()) -> bool:
     """Whether the two values of an ``algo.model.*`` override (the candidate's with ``candidate_extra``) build the
-    same DeLaN on the env of ``spec``: the resolved bases, the potential's scale, and every parameter's and
-    buffer's shape (no run, no plant step)."""
+    same DeLaN on the env of ``spec``: the resolved bases, the potential's scale, whether the potential network is
+    used, and every parameter's and buffer's shape (no run, no plant step)."""
     _, env, env_overrides = parse_env(spec)
     built = []
     for value, extra in zip(values, ([], list(candidate_extra))):
         cfg = compose_config([f"+env={env}", *env_overrides, *fixed, f"{override}={value}", *extra])
         model = config_model(cfg, instantiate(cfg.env.task))
-        built.append((model.potential_basis, model.basis_scale, model.inertia_basis,
+        built.append((model.potential_basis, model.basis_scale, model.inertia_basis, model.potential_network_used,
                       {k: tuple(v.shape) for k, v in model.state_dict().items()}))
     return built[0] == built[1]
 
@@ -146,8 +146,9 @@ def main() -> None:
                 "baseline was not run and the ratio is 1." if args.same_when else "")
              + (f" Where `{args.same_pairs.name}` says the candidate runs as the baseline (decided before any run) "
                 "neither was run and the ratio is 1." if args.same_pairs else "")
-             + (" Where both values build the same DeLaN on an env (its resolved basis and scale and every "
-                "parameter's shape, from the env's config alone) neither was run and the ratio is 1."
+             + (" Where both values build the same DeLaN on an env (its resolved bases and scale, whether it uses "
+                "the potential network, and every parameter's shape, from the env's config alone) neither was run "
+                "and the ratio is 1."
                 if args.same_model else ""), "",
              f"| env | seed | validation RMSE, {base} | validation RMSE, {cand} | {cand} / {base} |",
              "|---|---|---|---|---|", *rows, "",

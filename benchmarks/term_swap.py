@@ -20,7 +20,7 @@ import copy
 from pathlib import Path
 
 import torch
-from _report import command, geomean, machine, stamp, write_section
+from _report import command, geomean, machine, run_label, stamp, write_section
 from refit_diagnosis import _buffer, _fit, _loss
 
 from llearn_torchrl.checkpoint import load_controller
@@ -125,7 +125,7 @@ def render(rows: list[dict], seeds: list[int]) -> str:
     ]
     for r in rows:
         fit = "-" if r["fit_error"] is None else f"{r['fit_error']:.3g}"
-        lines.append(f"| `{Path(r['run']).name}` ({r['env']}) | {r['model']} | "
+        lines.append(f"| `{run_label(r['run'])}` ({r['env']}) | {r['model']} | "
                      f"{' | '.join(format(r['ratios'][n], '.3g') for n in names)} | {r['geomean']:.3g} | "
                      f"{', '.join(f'{e:.3g}' for e in r['gravity_error'])} | {fit} |")
     return "\n".join(lines)

@@ -212,6 +212,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         model_kwargs["potential_basis"] = controller.model.potential_basis  # auto's outcome (the identification's)
         model_kwargs["basis_scale"] = controller.model.basis_scale  # and the scale it was built at
         model_kwargs["inertia_basis"] = controller.model.inertia_basis  # auto's outcome
+        model_kwargs["potential_network"] = controller.model.potential_network  # False -> auto where the basis went
         ablations = _ablations(cfg, task, controller, trainer, untrained, test_env)
     elif cfg.algo.get("build") is not None:
         controller, summary = _built(cfg, task, roles, test_env, logger, manual, gain_settings, out_dir)

@@ -601,6 +601,25 @@ def test_select_setting_same_model_counts_the_candidates_extra_overrides(tmp_pat
     assert "| iiwa | 6 | 0.4 | 0.3 | 0.750 |" in out
 
 
+def test_report_command_quotes_what_the_shell_would_split(monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    report = importlib.import_module("_report")
+    monkeypatch.setattr(sys, "argv", [str(ROOT / "benchmarks" / "buffer_fit.py"), "runs/seed0", "--sets", "whole buffer"])
+    assert report.command() == "python benchmarks/buffer_fit.py runs/seed0 --sets 'whole buffer'"
+    assert report.run_label("/work/prot/planar5/seed0") == "planar5/seed0"
+
+
+def test_select_setting_same_model_tells_a_potential_network_switched_off_apart(monkeypatch):
+    """``potential_network=auto`` changes no parameter's shape (the network is built either way), yet it is another
+    model wherever a basis is built; where none is, it is the same."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    same_model = importlib.import_module("select_setting").same_model
+    values = ["true", "auto"]
+    assert not same_model("planar3=planar:env.n_links=3", "algo.model.potential_network", values, [])
+    assert same_model("planar3=planar:env.n_links=3", "algo.model.potential_network", values,
+                      ["algo.model.potential_basis=null"])
+
+
 def test_select_setting_runs_a_missing_run_on_the_labelled_plant_into_its_folder(tmp_path, monkeypatch):
     """A labelled plant (``NAME=ENV:OVERRIDE,...``) runs as ``+env=ENV`` with its overrides, into ``--from``'s folder."""
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))

@@ -17,9 +17,11 @@ from llearn_torchrl.models import DeLaN
                         (3, [True, False, True], "tanh", {"energy_scale": 0.3, "inertia_basis": "multilinear",
                                                           "inertia_rows": 4, "potential_basis": "multilinear"}),
                         (4, [True, False, True, True], "tanh", {"energy_scale": 0.3, "inertia_basis": "chain",
-                                                                "inertia_rank": 3})],
+                                                                "inertia_rank": 3}),
+                        (3, [True, False, True], "tanh", {"potential_scale": 5.0, "potential_basis": "chain",
+                                                          "potential_network": False})],
                 ids=["arm-like", "mixed-scaled", "learned-scale", "potential-unit", "multilinear-basis", "chain-basis",
-                     "inertia-basis", "inertia-chain"])
+                     "inertia-basis", "inertia-chain", "basis-only-potential"])
 def model(request):
     n, angular, activation, kwargs = request.param
     model = DeLaN(n, hidden_sizes=(16, 16), angular=angular, activation=activation, **kwargs).double()
@@ -326,6 +328,46 @@ def test_chain_basis_holds_a_planar_chains_gravity_exactly_and_starts_at_zero():
     chained = DeLaN(7, hidden_sizes=(8,), potential_basis="auto", large_basis="chain", large_basis_scale=0.5)
     assert plain.potential_basis is None and (chained.potential_basis, chained.basis_scale) == ("chain", 0.5)
     assert all(torch.equal(p, chained.state_dict()[k]) for k, p in plain.state_dict().items())
+
+
+def test_potential_network_off_leaves_the_basis_alone_and_auto_follows_the_basis():
+    """potential_network=False: the network's weights no longer reach P-hat or G-hat on any path (a network
+    perturbed by hand changes nothing), the basis does; "auto" turns the network off where a basis is built and back
+    on when remove_basis drops it; False without a basis is an error at construction."""
+    torch.manual_seed(0)
+    q, qdot, qddot = _states(3)
+    model = DeLaN(3, hidden_sizes=(8,), potential_basis="multilinear", potential_network=False).double()
+    with torch.no_grad():
+        model.potential_weights.normal_(generator=torch.Generator().manual_seed(1))
+    before = [model.potential(q), model.terms(q, qdot)[2], model.inverse_dynamics(q, qdot, qddot),
+              model.inverse_dynamics(q, qdot, qddot, method="hessian")]
+    with torch.no_grad():
+        model.potential_net[-1].bias.add_(3.0)
+        model.potential_net[-1].weight.normal_()
+    after = [model.potential(q), model.terms(q, qdot)[2], model.inverse_dynamics(q, qdot, qddot),
+             model.inverse_dynamics(q, qdot, qddot, method="hessian")]
+    for a, b in zip(before, after):
+        torch.testing.assert_close(a, b)
+    torch.testing.assert_close(model.terms(q, qdot)[2], model.scale() * model._ratio * model._basis(q, True)[1])
+    model.inverse_dynamics(q, qdot, qddot).square().sum().backward()
+    assert model.potential_net[-1].weight.grad is None and model.potential_weights.grad is not None
+    with_net = DeLaN(3, hidden_sizes=(8,), potential_basis="multilinear").double()
+    with_net.load_state_dict(model.state_dict())
+    assert not torch.allclose(with_net.terms(q, qdot)[2], model.terms(q, qdot)[2])  # the network does count there
+    auto = DeLaN(3, hidden_sizes=(8,), potential_basis="auto", potential_network="auto")
+    assert auto.potential_basis == "multilinear" and not auto.potential_network_used
+    auto.remove_basis()
+    assert auto.potential_network_used
+    model.remove_basis()  # the basis was the whole potential: the network takes it over
+    assert model.potential_network == "auto" and model.potential_network_used
+    rebuilt = DeLaN(3, hidden_sizes=(8,), potential_basis=None, potential_network=model.potential_network).double()
+    rebuilt.load_state_dict(model.state_dict())  # a checkpoint's resolved kwargs rebuild it
+    torch.testing.assert_close(rebuilt.terms(q, qdot)[2], model.terms(q, qdot)[2])
+    assert DeLaN(7, hidden_sizes=(8,), potential_basis="auto", potential_network="auto").potential_network_used
+    with pytest.raises(ValueError, match="needs a potential_basis"):
+        DeLaN(3, potential_network=False)
+    with pytest.raises(ValueError, match="potential_network must be"):
+        DeLaN(3, potential_basis="chain", potential_network="yes")
 
 
 def test_auto_basis_is_built_up_to_its_size_limit():

@@ -132,6 +132,7 @@ def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
     assert kept_row["updates"] == result["updates"] and all(r["updates"] == 3 for r in fits)
     assert kept_row["force_error"]["whole buffer"] == pytest.approx(learned["fit_error"])
     assert kept_row["ratios"]["spline_7"] == pytest.approx(learned["ratios"]["spline_7"])
+    assert kept_row["gravity_error"] == pytest.approx(learned["gravity_error"])  # G-hat at the same positions
     # along the splines: the true model's own inverse dynamics scores 0, the learned ones do not
     states = [torch.zeros(4, 3, dtype=torch.float64), torch.zeros(4, 3, dtype=torch.float64),
               torch.ones(4, 3, dtype=torch.float64)]
@@ -139,7 +140,8 @@ def test_planar_three_links_from_the_command(tmp_path, monkeypatch, capsys):
     assert buffer_fit.reference_error(true, true, states) < 1e-6
     assert all(r["reference_error"] > 0 for r in (kept_row, *fits))
     table = buffer_fit.render([model_free, untrained, kept_row, *fits], seeds=[7]).splitlines()
-    assert sum(line.startswith(f"| `{tmp_path.name}`") for line in table) == 7 and "force error: whole buffer" in table[4]
+    label = f"| `{tmp_path.parent.name}/{tmp_path.name}`"
+    assert sum(line.startswith(label) for line in table) == 7 and "force error: whole buffer" in table[4]
     discriminates = model_free["ratios"]["spline_7"] >= 3.0
     assert table[-1].startswith("Discriminating splines") and ("['spline_7']; not" in table[-1]) == discriminates
     # a model variant beside the run's own DeLaN, on one data set: the chain inertia basis, the same fresh networks

@@ -43,8 +43,10 @@ def test_tiny_llearn_run_writes_outputs_and_checkpoint_reloads(tmp_path):
     # in-process: the command itself is covered by the wandb, invalid-configuration, multirun and resume tests
     # the default refit=fallback with a tolerance no round meets: every round (the identification's, two
     # collections') refits; a gravity share no plant reaches drops the auto basis in the identification, so the
-    # untrained ablation and the checkpoint must follow the model without it
-    _run(tmp_path, "+env=arm2dof", *SPLIT, "algo.fit_tolerance=1e-9", "algo.basis_min_share=100")
+    # untrained ablation and the checkpoint must follow the model without it; a basis-only potential
+    # (potential_network=false) hands the potential back to the network then
+    _run(tmp_path, "+env=arm2dof", *SPLIT, "algo.fit_tolerance=1e-9", "algo.basis_min_share=100",
+         "algo.model.potential_network=false")
     result = json.loads((tmp_path / "eval.json").read_text())
     assert result["scales"]["basis_removed"] is True and 0.5 < max(result["scales"]["potential_share"]) < 100
     assert result["refit"] == "fallback" and result["fallback_refits"] == 3 and 0 <= result["fallback_kept"] <= 3
@@ -68,6 +70,7 @@ def test_tiny_llearn_run_writes_outputs_and_checkpoint_reloads(tmp_path):
     assert torch.load(tmp_path / "rollout.pt", weights_only=False)["next"]["q"].shape == (480, 2)
     controller, meta = load_controller(tmp_path / "checkpoint.pt", env="arm2dof")
     assert meta["model_kwargs"]["potential_basis"] is None and controller.model.potential_basis is None
+    assert meta["model_kwargs"]["potential_network"] == "auto" and controller.model.potential_network_used
     # the same suite env as the run's (batched numerics differ in the last bits from a batch-1 env's)
     suite = make_env("arm2dof", TrajectoryStack({n: reference("arm2dof", n) for n in ("quintic", "spline")}), batch_size=2)
     assert evaluate_suite(suite, controller).metrics["quintic"]["rmse"] == pytest.approx(result["rmse"], rel=1e-5)

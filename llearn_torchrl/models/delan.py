@@ -86,6 +86,15 @@ class DeLaN(LagrangianSystem):
             ``chain_rank x chain_rank`` core per coordinate, affine in :math:`(\cos q_k, \sin q_k)`: the part of the
             multilinear span a serial chain's gravity can occupy, exact at rank 5, in :math:`3 n r^2 + 2 r` weights
             (535 at ``n = 7``, ``r = 5``) where the multilinear basis needs :math:`3^n`.
+        potential_network: beyond the paper, whether :math:`\hat P` keeps eq. (9)'s network beside a basis:
+            ``True`` (:math:`\hat P_{net} + ` the basis), ``False`` (the basis alone: needs one) or ``"auto"`` (the
+            network only where no basis is built, or once :meth:`remove_basis` dropped it). A basis that holds
+            every serial chain's potential leaves the network only errors to add: fitted afresh on a 3-link arm's
+            buffer (12,000 updates), :math:`\hat G`'s RMS error along fresh splines was 0.0071 N m at the shoulder
+            with the network and 0.0005 without; on a 5-link arm's, 0.18 and 0.026 (docs/results.md,
+            ``potential-network-offline``). The network is built either
+            way (its weights are drawn as before, so every other parameter is the same); unused, it gets no
+            gradient. ``potential_network_used`` is the resolved choice.
         basis_max_functions: the largest basis ``"auto"`` builds at ``basis_scale``.
         large_basis_scale: ``"auto"`` above ``basis_max_functions``: ``None`` builds no basis there; a number or
             ``"fan_in"`` builds ``large_basis`` at that scale instead of ``basis_scale`` (``basis_scale`` then holds
@@ -162,6 +171,7 @@ class DeLaN(LagrangianSystem):
         large_inertia_basis: str | None = None,
         inertia_rank: int = 6,
         inertia_max_functions: int | None = None,
+        potential_network: bool | str = True,
     ) -> None:
         super().__init__()
         if n_dof < 1:
@@ -229,6 +239,12 @@ class DeLaN(LagrangianSystem):
                 potential_basis, basis_scale = large_basis, large_basis_scale
         self.potential_basis = potential_basis  # resolved: None, "multilinear" or "chain"
         self.basis_scale = basis_scale  # resolved: what an explicit basis needs to rebuild this model
+        if potential_network not in (True, False, "auto"):
+            raise ValueError(f"DeLaN: potential_network must be True, False or 'auto', got {potential_network!r}.")
+        if potential_network is False and potential_basis is None:
+            raise ValueError("DeLaN: potential_network=False leaves no potential: it needs a potential_basis "
+                             "('multilinear', 'chain', or 'auto' where that builds one); got none.")
+        self.potential_network = potential_network
         if potential_basis == "multilinear":
             self.potential_weights = nn.Parameter(torch.zeros(n_basis))
         elif potential_basis == "chain":
@@ -297,6 +313,13 @@ class DeLaN(LagrangianSystem):
             if hasattr(self, name):
                 delattr(self, name)
         self.potential_basis = None
+        if self.potential_network is False:  # the basis was the whole potential: the network takes it over
+            self.potential_network = "auto"
+
+    @property
+    def potential_network_used(self) -> bool:
+        r"""Whether :math:`\hat P` includes the network now (``potential_network`` resolved against the basis)."""
+        return self.potential_network is True or self.potential_basis is None
 
     def reset_basis(self) -> None:
         """The bases' weights as a newly built model's (zero on the multilinear basis; the chain's and the inertia
@@ -724,7 +747,8 @@ class DeLaN(LagrangianSystem):
 
     def potential(self, q: torch.Tensor) -> torch.Tensor:
         r"""Potential energy :math:`\hat P_\xi(q)`, ``[*B]``."""
-        out = self._run(self.potential_net, self._features(q, False)[0], None)[0].squeeze(-1)
+        out = (self._run(self.potential_net, self._features(q, False)[0], None)[0].squeeze(-1)
+               if self.potential_network_used else torch.zeros(q.shape[:-1], dtype=q.dtype, device=q.device))
         if self.potential_basis is not None:
             out = out + self._basis(q, False)[0]
         return self.scale() * self._ratio * out
@@ -739,7 +763,7 @@ class DeLaN(LagrangianSystem):
         x, _ = self._features(q, False)
         R, _, _ = self._factor(x, None)
         v = (qdot.unsqueeze(-2) @ R).squeeze(-2)  # (R^T qdot)^T
-        potential = self._run(self.potential_net, x, None)[0].squeeze(-1)
+        potential = self._run(self.potential_net, x, None)[0].squeeze(-1) if self.potential_network_used else 0.0
         if self.potential_basis is not None:
             potential = potential + self._basis(q, False)[0]
         kinetic = 0.5 * (v.square().sum(-1) + self.epsilon * qdot.square().sum(-1))
@@ -771,8 +795,8 @@ class DeLaN(LagrangianSystem):
         D_dot = (qdot_k[..., None, None] * dD).sum(0)  # sum_k qdot_k dD_k
         M = (dD @ qdot.unsqueeze(-1)).squeeze(-1).movedim(0, -2)  # M[..., a, c] = (dD_a qdot)_c
         C = 0.5 * (D_dot + M.transpose(-1, -2) - M)
-        _, jP = self._run(self.potential_net, x, jx, value=False)
-        G = jP.squeeze(-1).movedim(0, -1)
+        G = (self._run(self.potential_net, x, jx, value=False)[1].squeeze(-1).movedim(0, -1)
+             if self.potential_network_used else torch.zeros_like(q))
         if self.potential_basis is not None:
             G = G + self._basis(q, True)[1]
         return D, C, (scale * self._ratio) * G
@@ -851,10 +875,11 @@ class DeLaN(LagrangianSystem):
         # the pull-back's seed: d(qdot^T R v)/dR = qdot v^T, through the packing (the softplus on the diagonal)
         g_packed = (qdot_c @ v.transpose(-1, -2)).flatten(-2) @ self._scatter.T
         g_raw = torch.cat([g_packed[..., :n] * sig, g_packed[..., n:]], -1)
-        self._run(self.potential_net, x, None, value=False, slopes=p_slopes)
         # one pull-back to the features for both networks: grad (qdot^T R v) - grad P_net
-        g_x = self._pullback(self.mass_net, slopes, g_raw) - self._pullback(
-            self.potential_net, p_slopes, self._ratio.to(x).expand(*x.shape[:-1], 1))
+        g_x = self._pullback(self.mass_net, slopes, g_raw)
+        if self.potential_network_used:
+            self._run(self.potential_net, x, None, value=False, slopes=p_slopes)
+            g_x = g_x - self._pullback(self.potential_net, p_slopes, self._ratio.to(x).expand(*x.shape[:-1], 1))
         n_a = qa.shape[-1]
         g_a = g_x[..., :n_a] * ca - g_x[..., n_a:2 * n_a] * sa
         grad_q = g_a @ self._select_angular.to(q.dtype).T + g_x[..., 2 * n_a:] @ self._select_linear.to(q.dtype).T

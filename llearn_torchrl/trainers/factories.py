@@ -54,7 +54,7 @@ def make_model(n_dof: int, *, hidden_sizes: Sequence[int] = (64, 64), activation
                large_basis_scale: float | str | None = None, large_basis: str = "multilinear",
                chain_rank: int = 5, inertia_basis: str | None = None, inertia_rows: int | None = None,
                large_inertia_basis: str | None = None, inertia_rank: int = 6,
-               inertia_max_functions: int | None = None) -> DeLaN:
+               inertia_max_functions: int | None = None, potential_network: bool | str = True) -> DeLaN:
     """A :class:`DeLaN` with the defaults that train reliably on the arm (see ``configs/algo/llearn.yaml``)."""
     return DeLaN(n_dof, hidden_sizes=hidden_sizes, activation=activation, angular=angular, epsilon=epsilon,
                  diagonal_shift=diagonal_shift, diagonal_min=diagonal_min, energy_scale=energy_scale,
@@ -63,7 +63,7 @@ def make_model(n_dof: int, *, hidden_sizes: Sequence[int] = (64, 64), activation
                  basis_max_functions=basis_max_functions, large_basis_scale=large_basis_scale,
                  large_basis=large_basis, chain_rank=chain_rank, inertia_basis=inertia_basis,
                  inertia_rows=inertia_rows, large_inertia_basis=large_inertia_basis, inertia_rank=inertia_rank,
-                 inertia_max_functions=inertia_max_functions)
+                 inertia_max_functions=inertia_max_functions, potential_network=potential_network)
 
 
 def make_noise(env: EnvBase, *, sigma_init, total_frames: int, frames_per_batch: int,

@@ -8,9 +8,17 @@ model:                   # DeLaN, eq. (9)
   diagonal_min: 0.1      # lower bound of R's diagonal: keeps D away from the R -> 0 saddle of R R^T
   learn_energy_scale: false  # learn a factor on the identified energy unit (DeLaN's docstring)
   potential_basis: auto  # null (eq. 9's network) | multilinear (plus w^T (x)_i (1, cos q_i, sin q_i): DeLaN's docstring)
-                         # | chain (plus u^T M_1(q_1) ... M_n(q_n) v, cores affine in (cos q_k, sin q_k)) | auto (multilinear up to basis_max_functions functions, null above; chosen on validation,
-                         # unused seeds: docs/results.md, potential-basis-auto-selection)
-  basis_max_functions: 243  # the largest basis that auto builds (3^5: a 5-link arm)
+                         # | chain (plus u^T M_1(q_1) ... M_n(q_n) v, cores affine in (cos q_k, sin q_k)) | auto
+                         # (multilinear up to basis_max_functions functions, large_basis above; chosen on
+                         # validation, unused seeds: docs/results.md, potential-basis-auto-selection)
+  basis_max_functions: 243  # the largest multilinear basis auto builds (3^5: a 5-link arm; the iiwa's 2,187 get
+                            # large_basis). 27 (the 5-link arm on the chain) chosen on seeds 21-23
+                            # (potential-chain-selection: 0.996), then rejected on 21-26 (docs/results.md,
+                            # potential-chain-confirmation: the 5-link arm 1.237, over the 1.05 guard)
+  potential_network: true  # eq. (9)'s potential network beside the basis: true | false (the basis alone) | auto
+                           # (the network only where no basis is built or the identification dropped it). auto
+                           # rejected on validation, unused seeds (docs/results.md, potential-network-selection:
+                           # the iiwa 1.102 over the 1.05 guard)
   basis_scale: 1.0       # the factor on the basis's w^T phi: a number | fan_in (1 / sqrt(number of basis functions))
   large_basis_scale: 1.0  # auto above basis_max_functions: null = no basis | a number or fan_in = large_basis at that
                           # scale (the iiwa: 7 angles; DeLaN's docstring)
