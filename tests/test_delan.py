@@ -364,6 +364,7 @@ def test_potential_network_off_leaves_the_basis_alone_and_auto_follows_the_basis
     rebuilt.load_state_dict(model.state_dict())  # a checkpoint's resolved kwargs rebuild it
     torch.testing.assert_close(rebuilt.terms(q, qdot)[2], model.terms(q, qdot)[2])
     assert DeLaN(7, hidden_sizes=(8,), potential_basis="auto", potential_network="auto").potential_network_used
+    assert DeLaN(3, hidden_sizes=(8,), potential_basis="multilinear", potential_network=0).potential_network is False
     with pytest.raises(ValueError, match="needs a potential_basis"):
         DeLaN(3, potential_network=False)
     with pytest.raises(ValueError, match="potential_network must be"):

@@ -241,6 +241,8 @@ class DeLaN(LagrangianSystem):
         self.basis_scale = basis_scale  # resolved: what an explicit basis needs to rebuild this model
         if potential_network not in (True, False, "auto"):
             raise ValueError(f"DeLaN: potential_network must be True, False or 'auto', got {potential_network!r}.")
+        if potential_network != "auto":  # 1 and 0 compare equal to True and False: keep the identity checks below exact
+            potential_network = bool(potential_network)
         if potential_network is False and potential_basis is None:
             raise ValueError("DeLaN: potential_network=False leaves no potential: it needs a potential_basis "
                              "('multilinear', 'chain', or 'auto' where that builds one); got none.")
