@@ -92,9 +92,9 @@ class DeLaN(LagrangianSystem):
             every serial chain's potential leaves the network only errors to add: fitted afresh on a 3-link arm's
             buffer (12,000 updates), :math:`\hat G`'s RMS error along fresh splines was 0.0071 N m at the shoulder
             with the network and 0.0005 without; on a 5-link arm's, 0.18 and 0.026 (docs/results.md,
-            ``potential-network-offline``). The network is built either
-            way (its weights are drawn as before, so every other parameter is the same); unused, it gets no
-            gradient. ``potential_network_used`` is the resolved choice.
+            ``potential-network-offline``); in training it lost on validation (``potential-network-selection``).
+            The network is built either way (its weights are drawn as before, so every other parameter is the
+            same); unused, it gets no gradient. ``potential_network_used`` is the resolved choice.
         basis_max_functions: the largest basis ``"auto"`` builds at ``basis_scale``.
         large_basis_scale: ``"auto"`` above ``basis_max_functions``: ``None`` builds no basis there; a number or
             ``"fan_in"`` builds ``large_basis`` at that scale instead of ``basis_scale`` (``basis_scale`` then holds
